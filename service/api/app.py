@@ -1,0 +1,56 @@
+"""The FastAPI app: routes by resource, a procrastinate app for jobs, optionally an in-process worker."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import AsyncIterator
+
+from fastapi import FastAPI
+
+from service.api.errors import install_error_handlers
+from service.api.routes import jobs, links, sites, thresholds, visits
+
+log = logging.getLogger("benthic.api")
+
+
+def create_app(*, run_worker: bool = False, database_url: str | None = None) -> FastAPI:
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        from service.db.engine import database_url as resolve_url
+        from service.db.engine import engine_for
+        from workers.app import get_app
+        from workers.runner import run_worker as worker_loop
+
+        url = database_url or resolve_url()
+        app.state.engine = engine_for(url)
+        jobs_app = get_app()
+        app.state.jobs_app = jobs_app
+        async with jobs_app.open_async():
+            worker = None
+            if run_worker:
+                worker = asyncio.create_task(worker_loop(jobs_app, install_signal_handlers=False))
+            try:
+                yield
+            finally:
+                if worker is not None:
+                    worker.cancel()
+                    with contextlib.suppress(asyncio.CancelledError, Exception):
+                        await worker
+
+    app = FastAPI(
+        title="benthic-vpr",
+        version="1.0.0",
+        summary="Footprint-based ground truth and VPR benchmark for long-term benthic visual localization",
+        lifespan=lifespan,
+    )
+    install_error_handlers(app)
+    for module in (sites, visits, jobs, links, thresholds):
+        app.include_router(module.router)
+
+    @app.get("/healthz", tags=["meta"])
+    def healthz() -> dict[str, str]:
+        return {"status": "ok"}
+
+    return app

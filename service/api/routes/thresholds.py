@@ -1,0 +1,32 @@
+"""The IoU threshold derived from registration error (seed eq. lower_footprint_iou_estimate)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+
+from service.api.errors import ApiError
+from service.api.schemas import IouThresholdOut
+from service.geometry.thresholds import footprint_side, iou_threshold
+
+router = APIRouter(prefix="/v1", tags=["thresholds"])
+
+
+@router.get("/iou-threshold", response_model=IouThresholdOut)
+def get_iou_threshold(
+    registration_error: Annotated[float, Query(description="t_e, horizontal registration error (m)")] = 0.16,
+    altitude: Annotated[float, Query(description="a, camera altitude (m)")] = 2.0,
+    fov_deg: Annotated[float, Query(description="field of view along the footprint's smaller side")] = 34.0,
+) -> IouThresholdOut:
+    try:
+        tau = iou_threshold(registration_error, altitude, fov_deg)
+    except ValueError as exc:
+        raise ApiError(422, str(exc)) from None
+    return IouThresholdOut(
+        min_iou=tau,
+        registration_error=registration_error,
+        altitude=altitude,
+        fov_deg=fov_deg,
+        footprint_side_m=footprint_side(altitude, fov_deg),
+    )

@@ -1,0 +1,172 @@
+"""Request and response bodies of the public contract v1 (design.md §4)."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class SiteIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: Annotated[str, Field(min_length=1, max_length=200)]
+    description: str | None = None
+
+
+class SiteOut(BaseModel):
+    id: int
+    name: str
+    description: str | None
+    origin_lat: float | None = None
+    origin_lon: float | None = None
+    visits: int = 0
+
+
+class CameraIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    width: Annotated[int, Field(gt=0, le=100_000)]
+    height: Annotated[int, Field(gt=0, le=100_000)]
+    fx: Positive
+    fy: Positive
+    cx: Finite
+    cy: Finite
+
+
+class ExtrinsicsIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    rotation: list[Finite] | list[list[Finite]] = Field(
+        description="camera-to-vehicle rotation R_vc: 9 numbers row-major, or a nested 3×3 list"
+    )
+    translation: Annotated[list[Finite], Field(min_length=3, max_length=3)] = [0.0, 0.0, 0.0]
+
+    @field_validator("rotation")
+    @classmethod
+    def _nine(cls, v: list[float] | list[list[float]]) -> list[float]:
+        flat: list[float] = []
+        for item in v:
+            if isinstance(item, list):
+                if len(item) != 3:
+                    raise ValueError("a nested rotation must be 3 rows of 3 numbers")
+                flat.extend(item)
+            else:
+                flat.append(item)
+        if len(flat) != 9:
+            raise ValueError(f"rotation needs 9 numbers (got {len(flat)})")
+        return flat
+
+
+class VisitIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: Annotated[str, Field(min_length=1, max_length=200)]
+    date: dt.date
+    camera: CameraIn
+    camera_to_vehicle: ExtrinsicsIn | None = None
+
+
+class VisitOut(BaseModel):
+    id: int
+    site_id: int
+    name: str
+    date: dt.date
+    camera: CameraIn
+    camera_to_vehicle: dict[str, list[float]]
+    fov_x_deg: float
+    fov_y_deg: float
+    views: int = 0
+    footprints: int = 0
+
+
+class ViewIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    image: Annotated[str, Field(min_length=1, max_length=1000)]
+    timestamp: Finite | None = None
+    lat: Annotated[float, Field(ge=-90, le=90, allow_inf_nan=False)]
+    lon: Annotated[float, Field(ge=-180, le=180, allow_inf_nan=False)]
+    depth: Finite
+    roll: Annotated[float, Field(ge=-180, le=180, allow_inf_nan=False)] = 0.0
+    pitch: Annotated[float, Field(ge=-90, le=90, allow_inf_nan=False)] = 0.0
+    heading: Annotated[float, Field(ge=-360, le=360, allow_inf_nan=False)] = 0.0
+    altitude: Positive | None = None
+    corner_ranges: Annotated[list[Positive], Field(min_length=4, max_length=4)] | None = Field(
+        default=None, description="range along the optical axis at the TL, TR, BR, BL image corners (m)"
+    )
+
+
+class ViewsIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    views: Annotated[list[ViewIn], Field(min_length=1)]
+
+
+class JobAccepted(BaseModel):
+    job_id: int
+    visit_id: int | None = None
+    status: str = "queued"
+    inserted: int | None = None
+    updated: int | None = None
+    unchanged: int | None = None
+    warnings: list[str] = []
+
+
+class JobOut(BaseModel):
+    id: int
+    kind: str
+    status: str
+    progress: float
+    message: str | None
+    error: str | None
+    attempts: int
+    site_id: int | None
+    visit_id: int | None
+    params: dict[str, Any] | None
+    result: dict[str, Any] | None
+    created_at: str | None
+    started_at: str | None
+    finished_at: str | None
+
+
+class IouThresholdOut(BaseModel):
+    min_iou: float
+    registration_error: float
+    altitude: float
+    fov_deg: float
+    footprint_side_m: float
+    formula: str = "t_e / (4·a·tan(FOV/2) − t_e)"
+
+
+class LinkOut(BaseModel):
+    query_image: str
+    db_image: str
+    iou: float
+    distance_m: float
+
+
+class LinksOut(BaseModel):
+    query_visit_id: int
+    db_visit_id: int
+    min_iou: float
+    links: list[LinkOut]
+    count: int
+
+
+class StatsOut(BaseModel):
+    query_visit_id: int
+    db_visit_id: int
+    db_views: int
+    query_views: int
+    avg_db_altitude_m: float | None
+    avg_query_altitude_m: float | None
+    query_coverage_overlap: float | None
+    query_coverage_m2: float
+    db_coverage_m2: float
+    links: int
+    valid_queries: int
+    alq: float | None
+    avg_footprint_width_m: float | None
+    avg_query_footprint_width_m: float | None
+    avg_db_footprint_width_m: float | None
+    location_distance_p95_m: float | None
+    min_iou: float

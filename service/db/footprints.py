@@ -1,0 +1,108 @@
+"""Stored footprints: replace a visit's footprints in one COPY; load them as corner arrays."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from sqlalchemy import Connection, text
+
+from service.db.copy import copy_rows, pg_array
+from service.geometry.footprints import FootprintBatch
+
+
+def replace_footprints(
+    conn: Connection, site_id: int, visit_id: int, view_ids: np.ndarray, batch: FootprintBatch
+) -> int:
+    """Delete the visit's footprints and write the new batch (caller holds the transaction)."""
+    polys = shapely.set_srid(batch.polygons(), 4326)
+    wkb = shapely.to_wkb(polys, hex=True, include_srid=True)
+    conn.execute(
+        text("DELETE FROM footprints WHERE site_id = :s AND visit_id = :v"), {"s": site_id, "v": visit_id}
+    )
+    ranges = batch.corner_ranges
+
+    def rows():  # type: ignore[no-untyped-def]
+        for i in range(len(view_ids)):
+            r = ranges[i]
+            yield (
+                site_id,
+                int(view_ids[i]),
+                visit_id,
+                wkb[i],
+                float(batch.area_m2[i]),
+                float(batch.width_m[i]),
+                str(batch.range_source[i]),
+                pg_array(r) if np.isfinite(r).all() else None,
+            )
+
+    copy_rows(
+        conn,
+        "footprints",
+        ("site_id", "view_id", "visit_id", "geom", "area_m2", "width_m", "range_source", "corner_ranges"),
+        rows(),
+    )
+    return len(view_ids)
+
+
+@dataclass
+class StoredFootprints:
+    view_ids: np.ndarray  # (N,)
+    corners_lonlat: np.ndarray  # (N, 4, 2) exterior ring without the closing vertex
+    area_m2: np.ndarray
+    width_m: np.ndarray
+    north: np.ndarray  # camera positions in the site frame
+    east: np.ndarray
+    altitude: np.ndarray
+    image: list[str]
+
+    def __len__(self) -> int:
+        return len(self.view_ids)
+
+
+def load_footprints(conn: Connection, visit_id: int) -> StoredFootprints:
+    rows = conn.execute(
+        text(
+            "SELECT f.view_id, ST_AsBinary(f.geom) AS wkb, f.area_m2, f.width_m, v.north, v.east, v.altitude, v.image "
+            "FROM footprints f JOIN views v ON v.site_id = f.site_id AND v.id = f.view_id "
+            "WHERE f.visit_id = :v ORDER BY f.view_id"
+        ),
+        {"v": visit_id},
+    ).all()
+    n = len(rows)
+    if n == 0:
+        empty = np.zeros(0)
+        return StoredFootprints(
+            np.zeros(0, np.int64), np.zeros((0, 4, 2)), empty, empty, empty, empty, empty, []
+        )
+    polys = shapely.from_wkb([bytes(r.wkb) for r in rows])
+    coords, index = shapely.get_coordinates(shapely.get_exterior_ring(polys), return_index=True)
+    counts = np.bincount(index, minlength=n)
+    if not np.all(counts == 5):
+        raise ValueError("stored footprints must be quadrilaterals")
+    corners = coords.reshape(n, 5, 2)[:, :4, :]
+    f = lambda name: np.array([np.nan if getattr(r, name) is None else getattr(r, name) for r in rows])  # noqa: E731
+    return StoredFootprints(
+        np.array([r.view_id for r in rows], dtype=np.int64),
+        corners,
+        f("area_m2"),
+        f("width_m"),
+        f("north"),
+        f("east"),
+        f("altitude"),
+        [r.image for r in rows],
+    )
+
+
+def footprint_feature_rows(conn: Connection, visit_id: int) -> list:  # type: ignore[type-arg]
+    return list(
+        conn.execute(
+            text(
+                "SELECT v.image, v.altitude, f.area_m2, f.width_m, f.range_source, ST_AsGeoJSON(f.geom, 12) AS geojson "
+                "FROM footprints f JOIN views v ON v.site_id = f.site_id AND v.id = f.view_id "
+                "WHERE f.visit_id = :v ORDER BY v.id"
+            ),
+            {"v": visit_id},
+        ).all()
+    )

@@ -1,0 +1,174 @@
+"""Footprint links between two visits of a site (seed eq. camera_footprint_linking).
+
+Candidates come from the GiST index (``&&``, the index half of ``ST_Intersects``); the exact
+IoU of every candidate is computed by the convex clipper in ``service.geometry.polygon_iou``
+on the stored WGS84 coordinates — the same numbers GEOS would give — and pairs with
+IoU > the stored floor are materialised. Links are stored once per unordered visit pair
+(``visit_a < visit_b``) and served in either direction.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+from sqlalchemy import Connection, text
+
+from service.db.copy import copy_rows, driver_connection
+from service.db.footprints import StoredFootprints, load_footprints
+from service.geometry.polygon_iou import pair_iou
+
+
+def ordered(visit_x: int, visit_y: int) -> tuple[int, int]:
+    return (visit_x, visit_y) if visit_x < visit_y else (visit_y, visit_x)
+
+
+def candidate_pairs(
+    conn: Connection, site_id: int, visit_a: int, visit_b: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(view_a, view_b) ids of footprints whose bounding boxes overlap, via the GiST index."""
+    pg = driver_connection(conn)
+    with pg.cursor(binary=True) as cur:
+        cur.execute(
+            "SELECT a.view_id, b.view_id FROM footprints a JOIN footprints b "
+            "ON b.site_id = a.site_id AND b.geom && a.geom "
+            "WHERE a.site_id = %s AND a.visit_id = %s AND b.visit_id = %s",
+            (site_id, visit_a, visit_b),
+        )
+        rows = cur.fetchall()
+    if not rows:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    arr = np.asarray(rows, dtype=np.int64)
+    return arr[:, 0], arr[:, 1]
+
+
+@dataclass
+class PairLinks:
+    ia: np.ndarray  # row indices into footprints of visit a
+    ib: np.ndarray
+    iou: np.ndarray
+    distance_m: np.ndarray
+
+
+def link_footprints(
+    fa: StoredFootprints, fb: StoredFootprints, cand_a: np.ndarray, cand_b: np.ndarray, min_iou: float
+) -> PairLinks:
+    """IoU of candidate pairs (ids) and the pairs above ``min_iou``, with camera distances."""
+    ia = np.searchsorted(fa.view_ids, cand_a)
+    ib = np.searchsorted(fb.view_ids, cand_b)
+    iou = pair_iou(fa.corners_lonlat, fb.corners_lonlat, ia, ib)
+    keep = iou > min_iou
+    ia, ib, iou = ia[keep], ib[keep], iou[keep]
+    order = np.lexsort((ib, ia))
+    ia, ib, iou = ia[order], ib[order], iou[order]
+    dist = np.hypot(fa.north[ia] - fb.north[ib], fa.east[ia] - fb.east[ib])
+    return PairLinks(ia, ib, iou, dist)
+
+
+def compute_pair_links(conn: Connection, site_id: int, visit_x: int, visit_y: int, min_iou: float) -> int:
+    """Recompute and replace the links of a visit pair (caller holds the transaction)."""
+    va, vb = ordered(visit_x, visit_y)
+    fa, fb = load_footprints(conn, va), load_footprints(conn, vb)
+    cand_a, cand_b = candidate_pairs(conn, site_id, va, vb)
+    links = link_footprints(fa, fb, cand_a, cand_b, min_iou)
+    conn.execute(
+        text("DELETE FROM links WHERE site_id = :s AND visit_a = :a AND visit_b = :b"),
+        {"s": site_id, "a": va, "b": vb},
+    )
+    view_a, view_b = fa.view_ids[links.ia], fb.view_ids[links.ib]
+    copy_rows(
+        conn,
+        "links",
+        ("site_id", "visit_a", "visit_b", "view_a", "view_b", "iou", "distance_m"),
+        zip(
+            [site_id] * len(view_a),
+            [va] * len(view_a),
+            [vb] * len(view_a),
+            view_a.tolist(),
+            view_b.tolist(),
+            links.iou.tolist(),
+            links.distance_m.tolist(),
+            strict=True,
+        ),
+    )
+    conn.execute(
+        text(
+            "INSERT INTO link_pairs (site_id, visit_a, visit_b, n_links, stored_min_iou) VALUES (:s, :a, :b, :n, :m) "
+            "ON CONFLICT (site_id, visit_a, visit_b) DO UPDATE SET n_links = EXCLUDED.n_links, "
+            "stored_min_iou = EXCLUDED.stored_min_iou, computed_at = now()"
+        ),
+        {"s": site_id, "a": va, "b": vb, "n": len(view_a), "m": min_iou},
+    )
+    return len(view_a)
+
+
+def pair_state(conn: Connection, site_id: int, visit_x: int, visit_y: int) -> tuple[int, float] | None:
+    va, vb = ordered(visit_x, visit_y)
+    row = conn.execute(
+        text(
+            "SELECT n_links, stored_min_iou FROM link_pairs WHERE site_id = :s AND visit_a = :a AND visit_b = :b"
+        ),
+        {"s": site_id, "a": va, "b": vb},
+    ).first()
+    return None if row is None else (int(row.n_links), float(row.stored_min_iou))
+
+
+@dataclass
+class DirectedLinks:
+    """Links of (query visit, database visit) as view ids, IoU and camera distance, sorted by (q, d)."""
+
+    query_view: np.ndarray
+    db_view: np.ndarray
+    iou: np.ndarray
+    distance_m: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.query_view)
+
+
+def _directed_sql(query_visit: int, db_visit: int) -> tuple[str, str]:
+    return ("view_a", "view_b") if query_visit < db_visit else ("view_b", "view_a")
+
+
+def load_links(
+    conn: Connection, site_id: int, query_visit: int, db_visit: int, min_iou: float
+) -> DirectedLinks:
+    va, vb = ordered(query_visit, db_visit)
+    qcol, dcol = _directed_sql(query_visit, db_visit)
+    pg = driver_connection(conn)
+    with pg.cursor(binary=True) as cur:
+        cur.execute(
+            f"SELECT {qcol}, {dcol}, iou, distance_m FROM links WHERE site_id = %s AND visit_a = %s "
+            f"AND visit_b = %s AND iou > %s ORDER BY {qcol}, {dcol}",
+            (site_id, va, vb, min_iou),
+        )
+        rows = cur.fetchall()
+    if not rows:
+        z = np.zeros(0)
+        return DirectedLinks(np.zeros(0, np.int64), np.zeros(0, np.int64), z, z)
+    q, d, iou, dist = zip(*rows, strict=True)
+    return DirectedLinks(np.asarray(q, np.int64), np.asarray(d, np.int64), np.asarray(iou), np.asarray(dist))
+
+
+def stream_link_rows(
+    conn: Connection, site_id: int, query_visit: int, db_visit: int, min_iou: float, batch: int = 20000
+) -> Iterator[list[tuple[str, str, float, float]]]:
+    """(query image, db image, iou, distance) in batches from a server-side cursor."""
+    va, vb = ordered(query_visit, db_visit)
+    qcol, dcol = _directed_sql(query_visit, db_visit)
+    pg = driver_connection(conn)
+    with pg.cursor(name="links_stream") as cur:
+        cur.itersize = batch
+        cur.execute(
+            f"SELECT q.image, d.image, l.iou, l.distance_m FROM links l "
+            f"JOIN views q ON q.site_id = l.site_id AND q.id = l.{qcol} "
+            f"JOIN views d ON d.site_id = l.site_id AND d.id = l.{dcol} "
+            f"WHERE l.site_id = %s AND l.visit_a = %s AND l.visit_b = %s AND l.iou > %s ORDER BY l.{qcol}, l.{dcol}",
+            (site_id, va, vb, min_iou),
+        )
+        while True:
+            rows = cur.fetchmany(batch)
+            if not rows:
+                break
+            yield rows

@@ -1,0 +1,162 @@
+"""Relational schema (SQLAlchemy 2 declarative). Migrations in migrations/ create exactly this.
+
+Every table that grows with data carries ``site_id`` and has it in its primary key, and every
+link query joins on it, so the schema can be distributed by site (Citus
+``create_distributed_table(<table>, 'site_id')``). ``sites`` and ``visits`` stay small.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+
+from geoalchemy2 import Geometry
+from sqlalchemy import (
+    BigInteger,
+    Date,
+    DateTime,
+    Float,
+    ForeignKey,
+    ForeignKeyConstraint,
+    Index,
+    Integer,
+    String,
+    Text,
+    UniqueConstraint,
+    func,
+)
+from sqlalchemy.dialects.postgresql import ARRAY, JSONB
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class Site(Base):
+    __tablename__ = "sites"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), unique=True)
+    description: Mapped[str | None] = mapped_column(Text)
+    origin_lat: Mapped[float | None] = mapped_column(Float)  # local NED frame reference point
+    origin_lon: Mapped[float | None] = mapped_column(Float)
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
+
+
+class Visit(Base):
+    __tablename__ = "visits"
+    __table_args__ = (UniqueConstraint("site_id", "name"), UniqueConstraint("site_id", "id"))
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    site_id: Mapped[int] = mapped_column(ForeignKey("sites.id", ondelete="CASCADE"), index=True)
+    name: Mapped[str] = mapped_column(String(200))
+    date: Mapped[dt.date] = mapped_column(Date)
+    camera_width: Mapped[int] = mapped_column(Integer)
+    camera_height: Mapped[int] = mapped_column(Integer)
+    fx: Mapped[float] = mapped_column(Float)
+    fy: Mapped[float] = mapped_column(Float)
+    cx: Mapped[float] = mapped_column(Float)
+    cy: Mapped[float] = mapped_column(Float)
+    r_vc: Mapped[list[float]] = mapped_column(ARRAY(Float))  # camera-to-vehicle rotation, row-major
+    t_vc: Mapped[list[float]] = mapped_column(ARRAY(Float))
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
+
+
+class View(Base):
+    __tablename__ = "views"
+    __table_args__ = (
+        UniqueConstraint("site_id", "visit_id", "image"),
+        ForeignKeyConstraint(["site_id", "visit_id"], ["visits.site_id", "visits.id"], ondelete="CASCADE"),
+        Index("views_visit_idx", "visit_id"),
+    )
+    site_id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(BigInteger, primary_key=True, autoincrement=True)
+    visit_id: Mapped[int] = mapped_column(Integer)
+    image: Mapped[str] = mapped_column(Text)
+    timestamp: Mapped[float | None] = mapped_column(Float)  # seconds since the Unix epoch
+    lat: Mapped[float] = mapped_column(Float)
+    lon: Mapped[float] = mapped_column(Float)
+    depth: Mapped[float] = mapped_column(Float)
+    roll: Mapped[float] = mapped_column(Float)
+    pitch: Mapped[float] = mapped_column(Float)
+    heading: Mapped[float] = mapped_column(Float)
+    altitude: Mapped[float | None] = mapped_column(Float)
+    corner_ranges: Mapped[list[float] | None] = mapped_column(ARRAY(Float))  # TL, TR, BR, BL
+    rotation_local_camera: Mapped[list[float] | None] = mapped_column(ARRAY(Float))  # R_lc row-major
+    footprint_given: Mapped[list[float] | None] = mapped_column(ARRAY(Float))  # lon,lat × 4 from source
+    north: Mapped[float] = mapped_column(Float)  # camera position in the site's local frame, metres
+    east: Mapped[float] = mapped_column(Float)
+
+
+class Footprint(Base):
+    __tablename__ = "footprints"
+    __table_args__ = (
+        Index("footprints_geom_gist", "geom", postgresql_using="gist"),
+        Index("footprints_visit_idx", "visit_id"),
+    )
+    site_id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    view_id: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    visit_id: Mapped[int] = mapped_column(Integer)
+    geom = mapped_column(Geometry("POLYGON", srid=4326, spatial_index=False), nullable=False)
+    area_m2: Mapped[float] = mapped_column(Float)
+    width_m: Mapped[float] = mapped_column(Float)
+    range_source: Mapped[str] = mapped_column(String(16))
+    corner_ranges: Mapped[list[float] | None] = mapped_column(ARRAY(Float))
+
+
+class Link(Base):
+    """Footprint links of an unordered visit pair, stored once with ``visit_a < visit_b``."""
+
+    __tablename__ = "links"
+    site_id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    visit_a: Mapped[int] = mapped_column(Integer, primary_key=True)
+    visit_b: Mapped[int] = mapped_column(Integer, primary_key=True)
+    view_a: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    view_b: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    iou: Mapped[float] = mapped_column(Float)
+    distance_m: Mapped[float] = mapped_column(Float)  # horizontal distance between camera positions
+
+
+class LinkPair(Base):
+    """Which visit pairs have materialised links, and from which footprint generation."""
+
+    __tablename__ = "link_pairs"
+    site_id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    visit_a: Mapped[int] = mapped_column(Integer, primary_key=True)
+    visit_b: Mapped[int] = mapped_column(Integer, primary_key=True)
+    n_links: Mapped[int] = mapped_column(Integer)
+    stored_min_iou: Mapped[float] = mapped_column(Float)
+    computed_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
+
+
+class Job(Base):
+    __tablename__ = "jobs"
+    id: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    site_id: Mapped[int | None] = mapped_column(Integer, index=True)
+    visit_id: Mapped[int | None] = mapped_column(Integer)
+    kind: Mapped[str] = mapped_column(String(40))
+    status: Mapped[str] = mapped_column(String(16), server_default="queued")
+    progress: Mapped[float] = mapped_column(Float, server_default="0")
+    message: Mapped[str | None] = mapped_column(Text)
+    error: Mapped[str | None] = mapped_column(Text)
+    attempts: Mapped[int] = mapped_column(Integer, server_default="0")
+    params: Mapped[dict | None] = mapped_column(JSONB)
+    result: Mapped[dict | None] = mapped_column(JSONB)
+    procrastinate_job_id: Mapped[int | None] = mapped_column(BigInteger)
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
+    started_at: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True))
+    finished_at: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True))
+    heartbeat_at: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True))
+
+
+class DescriptorSet(Base):
+    __tablename__ = "descriptor_sets"
+    __table_args__ = (UniqueConstraint("site_id", "visit_id", "model"),)
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    site_id: Mapped[int] = mapped_column(Integer)
+    visit_id: Mapped[int] = mapped_column(ForeignKey("visits.id", ondelete="CASCADE"))
+    model: Mapped[str] = mapped_column(String(100))
+    dim: Mapped[int] = mapped_column(Integer)
+    count: Mapped[int] = mapped_column(Integer)
+    dtype: Mapped[str] = mapped_column(String(16))
+    path: Mapped[str] = mapped_column(Text)  # relative to the data directory
+    version: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())

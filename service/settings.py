@@ -1,0 +1,41 @@
+"""Service settings, read once from the environment (prefix ``BENTHIC_``)."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="BENTHIC_", extra="ignore")
+
+    database_url: str | None = Field(
+        default=None, description="SQLAlchemy URL; unset: the embedded PostGIS cluster under .benthic/"
+    )
+    home: Path = Field(default=PROJECT_ROOT / ".benthic", description="embedded cluster and data root")
+    data_dir: Path | None = Field(
+        default=None, description="descriptor vectors and indexes (default home/data)"
+    )
+    default_min_iou: float = 0.07
+    stored_min_iou: float = Field(
+        default=0.0, description="links with IoU above this are materialised; queries may filter above it"
+    )
+    faiss_index: str = Field(default="Flat", description="FAISS index_factory string for database visits")
+    job_stall_seconds: float = Field(
+        default=60.0, description="a running job without heartbeat this long is retried"
+    )
+    max_upload_bytes: int = 64 * 1024**3
+
+    @property
+    def resolved_data_dir(self) -> Path:
+        return self.data_dir if self.data_dir is not None else self.home / "data"
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    return Settings()
