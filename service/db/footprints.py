@@ -99,7 +99,7 @@ def footprint_feature_rows(conn: Connection, visit_id: int) -> list:  # type: ig
     return list(
         conn.execute(
             text(
-                "SELECT v.image, v.altitude, f.area_m2, f.width_m, f.range_source, ST_AsGeoJSON(f.geom, 12) AS geojson "
+                "SELECT v.image, v.altitude, f.area_m2, f.width_m, f.range_source, ST_AsGeoJSON(f.geom, 15) AS geojson "
                 "FROM footprints f JOIN views v ON v.site_id = f.site_id AND v.id = f.view_id "
                 "WHERE f.visit_id = :v ORDER BY v.id"
             ),
