@@ -71,13 +71,13 @@ def worker(
     _logging(verbose)
     run_migrations(database_url())
 
-    async def main() -> None:
+    async def run() -> None:
         jobs_app = get_app()
         async with jobs_app.open_async():
             await run_worker(jobs_app, concurrency=concurrency)
 
     console.print("benthic-vpr worker started")
-    asyncio.run(main())
+    asyncio.run(run())
 
 
 @app.command("db-url")
@@ -86,6 +86,15 @@ def db_url() -> None:
     from service.db.engine import database_url
 
     print(database_url())
+
+
+from service import client_cli  # noqa: E402
+
+descriptors_app = typer.Typer(no_args_is_help=True, help="descriptor sets of VPR models")
+descriptors_app.command("upload")(client_cli.upload_descriptors)
+app.add_typer(descriptors_app, name="descriptors")
+app.command("recall")(client_cli.recall)
+app.command("benchmark")(client_cli.benchmark)
 
 
 def main() -> None:

@@ -8,6 +8,7 @@ step replaces what it writes, so a retried (crashed) job leaves no duplicates.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -24,7 +25,8 @@ Progress = Callable[[float, str], None]
 
 
 def process_visit(engine: Engine, visit_id: int, progress: Progress) -> dict[str, Any]:
-    stored_floor = get_settings().stored_min_iou
+    settings = get_settings()
+    stored_floor = settings.stored_min_iou
     with engine.begin() as conn:
         visit = get_visit(conn, visit_id)
         frame = site_frame(conn, visit.site_id)
@@ -36,6 +38,8 @@ def process_visit(engine: Engine, visit_id: int, progress: Progress) -> dict[str
         footprint_store.replace_footprints(conn, visit.site_id, visit_id, stored.ids, batch)
         others = [v for v, _, _ in site_visits(conn, visit.site_id) if v != visit_id]
     progress(0.3, f"stored {len(stored.ids)} footprints; linking against {len(others)} visits")
+    if settings.test_pause_after_footprints_s:
+        time.sleep(settings.test_pause_after_footprints_s)
     pairs = []
     for i, other in enumerate(others):
         with engine.begin() as conn:

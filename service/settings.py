@@ -29,7 +29,9 @@ class Settings(BaseSettings):
     job_stall_seconds: float = Field(
         default=60.0, description="a running job without heartbeat this long is retried"
     )
-    max_upload_bytes: int = 64 * 1024**3
+    test_pause_after_footprints_s: float = Field(
+        default=0.0, description="test hook: sleep after storing footprints (to kill a worker mid-job)"
+    )
 
     @property
     def resolved_data_dir(self) -> Path:

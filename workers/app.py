@@ -13,7 +13,7 @@ from service.db.engine import database_url, libpq_conninfo
 def get_app() -> procrastinate.App:
     connector = procrastinate.PsycopgConnector(conninfo=libpq_conninfo(database_url()))
     app = procrastinate.App(connector=connector)
-    from workers.tasks import blueprint
+    from workers.tasks import register_tasks
 
-    app.add_tasks_from(blueprint, namespace="benthic")
+    register_tasks(app)
     return app

@@ -11,6 +11,7 @@ import procrastinate
 from service.db.engine import get_engine
 from service.db.jobs import claim_lost_jobs, set_procrastinate_id
 from service.settings import get_settings
+from workers.tasks import RUN_JOB
 
 log = logging.getLogger("benthic.worker")
 
@@ -21,7 +22,7 @@ def job_lock(site_id: int | None) -> str | None:
 
 
 async def defer_job(app: procrastinate.App, job_id: int, site_id: int | None) -> int:
-    task = app.tasks["benthic:run_job"]
+    task = app.tasks[RUN_JOB]
     pid = await task.configure(lock=job_lock(site_id)).defer_async(job_id=job_id)
     await asyncio.to_thread(set_procrastinate_id, get_engine(), job_id, pid)
     return pid

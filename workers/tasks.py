@@ -13,7 +13,7 @@ from service.db.engine import get_engine
 from service.db.jobs import JobReporter
 
 log = logging.getLogger("benthic.worker")
-blueprint = procrastinate.Blueprint()
+RUN_JOB = "benthic.run_job"
 
 # kind -> pipeline(engine, job params, progress) -> result
 PIPELINES: dict[str, Callable[..., dict[str, Any]]] = {}
@@ -58,6 +58,6 @@ def run_job(job_id: int) -> str:
     return "succeeded"
 
 
-@blueprint.task(name="run_job", retry=procrastinate.RetryStrategy(max_attempts=0))
-def run_job_task(job_id: int) -> str:
-    return run_job(job_id)
+def register_tasks(app: procrastinate.App) -> None:
+    """Our one procrastinate task: run a job record. Retries are for crashes, not for job errors."""
+    app.task(name=RUN_JOB, retry=procrastinate.RetryStrategy(max_attempts=0))(run_job)

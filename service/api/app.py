@@ -10,7 +10,7 @@ from collections.abc import AsyncIterator
 from fastapi import FastAPI
 
 from service.api.errors import install_error_handlers
-from service.api.routes import jobs, links, sites, thresholds, visits
+from service.api.routes import evaluation, jobs, links, sites, thresholds, visits
 
 log = logging.getLogger("benthic.api")
 
@@ -46,7 +46,7 @@ def create_app(*, run_worker: bool = False, database_url: str | None = None) -> 
         lifespan=lifespan,
     )
     install_error_handlers(app)
-    for module in (sites, visits, jobs, links, thresholds):
+    for module in (sites, visits, jobs, links, evaluation, thresholds):
         app.include_router(module.router)
 
     @app.get("/healthz", tags=["meta"])

@@ -1,0 +1,186 @@
+"""CLI commands that talk to a running benthic-vpr server over HTTP (``--url``, env BENTHIC_URL)."""
+
+from __future__ import annotations
+
+import csv
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import httpx
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+console = Console()
+UrlOpt = Annotated[str, typer.Option(envvar="BENTHIC_URL", help="server base URL")]
+DEFAULT_URL = "http://127.0.0.1:8000"
+
+
+def client(url: str) -> httpx.Client:
+    return httpx.Client(base_url=url, timeout=600)
+
+
+def check(r: httpx.Response) -> Any:
+    if r.status_code >= 400:
+        try:
+            detail = r.json().get("detail")
+        except ValueError:
+            detail = r.text
+        console.print(f"[red]error {r.status_code}[/]: {detail}")
+        raise typer.Exit(1)
+    return r.json() if "json" in r.headers.get("content-type", "") else r.text
+
+
+def wait_for_job(c: httpx.Client, job_id: int, label: str) -> dict[str, Any]:
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TextColumn("{task.fields[message]}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+    ) as bar:
+        task = bar.add_task(label, total=1.0, message="")
+        while True:
+            job = check(c.get(f"/v1/jobs/{job_id}"))
+            bar.update(task, completed=job["progress"], message=(job.get("message") or "")[:60])
+            if job["status"] in ("succeeded", "failed"):
+                break
+            time.sleep(0.2)
+    if job["status"] == "failed":
+        console.print(f"[red]job {job_id} failed[/]: {job['error']}")
+        raise typer.Exit(1)
+    return job
+
+
+def fmt(v: Any, pct: bool = False) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{100 * v:.1f}" if pct else f"{v:.3g}"
+    return str(v)
+
+
+def upload_descriptors(
+    url: UrlOpt = DEFAULT_URL,
+    *,
+    visit: Annotated[int, typer.Option(help="visit id")],
+    model: Annotated[str, typer.Option(help="model name")],
+    descriptors: Annotated[Path, typer.Argument(help=".npy N×D float32/float16", exists=True)],
+    images: Annotated[Path, typer.Argument(help="text file, one image name per row", exists=True)],
+) -> None:
+    """Upload a model's descriptors for a visit (streamed from disk)."""
+    with client(url) as c, descriptors.open("rb") as fd, images.open("rb") as fi:
+        out = check(
+            c.put(
+                f"/v1/visits/{visit}/descriptors/{model}",
+                files={
+                    "descriptors": (descriptors.name, fd, "application/octet-stream"),
+                    "images": (images.name, fi, "text/plain"),
+                },
+            )
+        )
+    console.print(
+        f"[green]stored[/] {out['count']} × {out['dim']} {out['dtype']} descriptors for visit {visit}, "
+        f"model {model!r}" + (" (replaced)" if out["replaced"] else "")
+    )
+
+
+def recall(
+    url: UrlOpt = DEFAULT_URL,
+    *,
+    query: Annotated[int, typer.Option(help="query visit id")],
+    db: Annotated[int, typer.Option(help="database visit id")],
+    model: Annotated[str, typer.Option(help="model name")],
+    k: Annotated[str, typer.Option(help="rank cutoffs")] = "1,5,10,20",
+    ground_truth: Annotated[str, typer.Option(help="footprint or location")] = "footprint",
+    min_iou: float = 0.07,
+    max_distance: Annotated[float | None, typer.Option(help="location radius (m)")] = None,
+    csv_out: Annotated[Path | None, typer.Option("--csv", help="also write the table as CSV")] = None,
+) -> None:
+    """Recall@K, IR-Recall@K and mAP@K for one visit pair, as a table."""
+    params: dict[str, Any] = {"model": model, "k": k, "ground_truth": ground_truth, "min_iou": min_iou}
+    if max_distance is not None:
+        params["max_distance"] = max_distance
+    with client(url) as c:
+        r = check(c.get(f"/v1/visit-pairs/{query}/{db}/recall", params=params))
+    table = Table(title=f"{model}: query visit {query} vs database visit {db} ({ground_truth} ground truth)")
+    for col in ("K", "Recall@K %", "all-queries R@K %", "IR-Recall@K %", "mAP@K %"):
+        table.add_column(col, justify="right")
+    rows = []
+    for kk in r["k"]:
+        key = str(kk)
+        row = [key, r["recall"][key], r["recall_all_queries"][key], r["ir_recall"][key], r["map_at_k"][key]]
+        rows.append(row)
+        table.add_row(key, *(fmt(v, pct=True) for v in row[1:]))
+    console.print(table)
+    thr = f", distance threshold {r['distance_threshold']:.3f} m" if r.get("distance_threshold") else ""
+    console.print(
+        f"{r['valid_queries']} valid of {r['queries']} queries, {r['links']} links, ALQ {fmt(r['alq'])}{thr}"
+    )
+    if csv_out:
+        with csv_out.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["k", "recall", "recall_all_queries", "ir_recall", "map_at_k"])
+            w.writerows(rows)
+        console.print(f"wrote {csv_out}")
+
+
+def benchmark(
+    url: UrlOpt = DEFAULT_URL,
+    *,
+    site: Annotated[int, typer.Option(help="site id")],
+    model: Annotated[str, typer.Option(help="model name(s), comma-separated")],
+    k: Annotated[str, typer.Option(help="rank cutoffs")] = "1,10",
+    ground_truth: str = "footprint",
+    min_iou: float = 0.07,
+    csv_out: Annotated[Path | None, typer.Option("--csv", help="also write the rows as CSV")] = None,
+) -> None:
+    """Every temporal visit pair × model with R@K and IR@K, and the site mean."""
+    params = {"model": model, "k": k, "ground_truth": ground_truth, "min_iou": min_iou}
+    with client(url) as c:
+        b = check(c.get(f"/v1/sites/{site}/benchmark", params=params))
+        if csv_out:
+            csv_out.write_text(check(c.get(f"/v1/sites/{site}/benchmark", params=params | {"format": "csv"})))
+    print_benchmark(b)
+    if csv_out:
+        console.print(f"wrote {csv_out}")
+
+
+def print_benchmark(b: dict[str, Any], title: str | None = None) -> None:
+    ks = b["ks"]
+    table = Table(title=title or f"site {b['site_id']} benchmark ({b['ground_truth']} ground truth)")
+    for col in (
+        "model",
+        "visits (db → query)",
+        "years",
+        *[f"R@{k} %" for k in ks],
+        *[f"IR@{k} %" for k in ks],
+        "valid / queries",
+        "ALQ",
+    ):
+        table.add_column(col, justify="right")
+    for r in b["rows"]:
+        table.add_row(
+            r["model"],
+            f"{r['db_visit']} → {r['query_visit']}",
+            f"{r['revisit_years']:.1f}",
+            *(fmt(r["recall"].get(str(k)), True) for k in ks),
+            *(fmt(r["ir_recall"].get(str(k)), True) for k in ks),
+            f"{r['valid_queries']} / {r['queries']}" if r["queries"] is not None else r["status"],
+            fmt(r["alq"]),
+        )
+    for m, means in b["means"].items():
+        table.add_row(
+            f"[bold]{m}[/]",
+            "[bold]site mean[/]",
+            "",
+            *(fmt(means["recall"].get(str(k)), True) for k in ks),
+            *(fmt(means["ir_recall"].get(str(k)), True) for k in ks),
+            "",
+            "",
+        )
+    console.print(table)

@@ -1,0 +1,91 @@
+"""Descriptor-set metadata rows (the vectors live under the data directory)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sqlalchemy import Connection, text
+
+from service.db.sites import NotFound
+
+
+@dataclass
+class DescriptorSetRow:
+    id: int
+    site_id: int
+    visit_id: int
+    model: str
+    dim: int
+    count: int
+    dtype: str
+    path: str
+    version: str
+
+
+def get_set(conn: Connection, visit_id: int, model: str) -> DescriptorSetRow:
+    row = conn.execute(
+        text(
+            "SELECT id, site_id, visit_id, model, dim, count, dtype, path, version FROM descriptor_sets "
+            "WHERE visit_id = :v AND model = :m"
+        ),
+        {"v": visit_id, "m": model},
+    ).first()
+    if row is None:
+        raise NotFound(f"visit {visit_id} has no descriptors for model {model!r}")
+    return DescriptorSetRow(**row._asdict())
+
+
+def list_sets(conn: Connection, visit_id: int) -> list[DescriptorSetRow]:
+    rows = conn.execute(
+        text(
+            "SELECT id, site_id, visit_id, model, dim, count, dtype, path, version FROM descriptor_sets "
+            "WHERE visit_id = :v ORDER BY model"
+        ),
+        {"v": visit_id},
+    ).all()
+    return [DescriptorSetRow(**r._asdict()) for r in rows]
+
+
+def swap_set(
+    conn: Connection,
+    site_id: int,
+    visit_id: int,
+    model: str,
+    dim: int,
+    count: int,
+    dtype: str,
+    path: str,
+    version: str,
+) -> str | None:
+    """Point (visit, model) at a new version; returns the previous path (to delete after commit)."""
+    old = conn.execute(
+        text("SELECT path FROM descriptor_sets WHERE visit_id = :v AND model = :m FOR UPDATE"),
+        {"v": visit_id, "m": model},
+    ).scalar()
+    conn.execute(
+        text(
+            "INSERT INTO descriptor_sets (site_id, visit_id, model, dim, count, dtype, path, version) "
+            "VALUES (:s, :v, :m, :d, :n, :t, :p, :ver) ON CONFLICT (site_id, visit_id, model) DO UPDATE SET "
+            "dim = EXCLUDED.dim, count = EXCLUDED.count, dtype = EXCLUDED.dtype, path = EXCLUDED.path, "
+            "version = EXCLUDED.version, created_at = now()"
+        ),
+        {
+            "s": site_id,
+            "v": visit_id,
+            "m": model,
+            "d": dim,
+            "n": count,
+            "t": dtype,
+            "p": path,
+            "ver": version,
+        },
+    )
+    return old
+
+
+def view_ids_for_images(conn: Connection, visit_id: int, images: list[str]) -> tuple[list[int], list[str]]:
+    """View ids in the order of ``images``, and the names that are not views of the visit."""
+    rows = conn.execute(text("SELECT image, id FROM views WHERE visit_id = :v"), {"v": visit_id}).all()
+    lookup = {r.image: r.id for r in rows}
+    missing = [name for name in images if name not in lookup]
+    return [lookup.get(name, -1) for name in images], missing

@@ -1,0 +1,145 @@
+"""Descriptor vectors on disk: validated .npy files under the data directory, replaced atomically.
+
+Layout: ``<data_dir>/descriptors/site<S>/visit<V>/<model>/<version>/{vectors.npy, view_ids.npy}``.
+The database row (``descriptor_sets``) points at the current version; a re-upload writes a new
+version directory, swaps the pointer in a transaction and only then deletes the old one. Vectors
+are read with ``mmap_mode="r"``: a 20,000 × 8,448 float32 set is never copied into memory to
+validate it.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+
+MODEL_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")
+ALLOWED_DTYPES = (np.dtype(np.float32), np.dtype(np.float16))
+CHUNK_ROWS = 4096
+
+
+class DescriptorFileError(ValueError):
+    """A descriptor upload that cannot be used; names the part and the reason."""
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = field
+        super().__init__(f"{field}: {message}")
+
+
+@dataclass
+class NpyHeader:
+    shape: tuple[int, ...]
+    dtype: np.dtype
+    fortran_order: bool
+
+
+def read_npy_header(fh: BinaryIO) -> NpyHeader:
+    try:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+        else:
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+    except (ValueError, OSError) as exc:
+        raise DescriptorFileError("descriptors", f"not a .npy file ({exc})") from None
+    return NpyHeader(tuple(shape), np.dtype(dtype), bool(fortran))
+
+
+def check_model_name(model: str) -> str:
+    if not MODEL_NAME.match(model):
+        raise DescriptorFileError(
+            "model",
+            "model names are 1-100 characters of letters, digits, '.', '_' or '-' "
+            "starting with a letter or digit",
+        )
+    return model
+
+
+def parse_image_list(data: bytes) -> list[str]:
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise DescriptorFileError("images", "image list is not UTF-8 text") from None
+    names = [line.strip() for line in text.splitlines()]
+    while names and not names[-1]:
+        names.pop()
+    for i, name in enumerate(names):
+        if not name:
+            raise DescriptorFileError("images", f"line {i + 1} is empty")
+    seen: dict[str, int] = {}
+    for i, name in enumerate(names):
+        if name in seen:
+            raise DescriptorFileError(
+                "images", f"image {name!r} is listed twice (lines {seen[name] + 1}, {i + 1})"
+            )
+        seen[name] = i
+    return names
+
+
+def validate_vectors(path: Path, n_names: int) -> NpyHeader:
+    """Shape N×D, float32/float16, N = number of image names, every value finite (chunked)."""
+    with path.open("rb") as fh:
+        header = read_npy_header(fh)
+    if header.dtype not in ALLOWED_DTYPES:
+        raise DescriptorFileError("descriptors", f"dtype {header.dtype} is not float32 or float16")
+    if len(header.shape) != 2 or header.shape[1] < 1:
+        raise DescriptorFileError("descriptors", f"expected a 2-D N×D array, got shape {header.shape}")
+    if header.shape[0] != n_names:
+        raise DescriptorFileError("descriptors", f"{header.shape[0]} rows but {n_names} image names")
+    if header.shape[0] == 0:
+        raise DescriptorFileError("descriptors", "no rows")
+    try:
+        arr = np.load(path, mmap_mode="r")
+    except ValueError as exc:
+        raise DescriptorFileError("descriptors", f"cannot read the array ({exc})") from None
+    for start in range(0, arr.shape[0], CHUNK_ROWS):
+        block = np.asarray(arr[start : start + CHUNK_ROWS])
+        ok = np.isfinite(block).all(axis=1)
+        if not ok.all():
+            row = start + int(np.flatnonzero(~ok)[0])
+            raise DescriptorFileError("descriptors", f"row {row} has a NaN or infinite value")
+    return header
+
+
+def new_version_dir(data_dir: Path, site_id: int, visit_id: int, model: str) -> tuple[str, Path]:
+    version = uuid.uuid4().hex
+    rel = Path("descriptors") / f"site{site_id}" / f"visit{visit_id}" / model / version
+    full = data_dir / rel
+    full.mkdir(parents=True, exist_ok=False)
+    return version, full
+
+
+def write_upload(src: BinaryIO, dest: Path) -> int:
+    """Stream an uploaded file to ``dest`` in 8 MiB blocks; returns bytes written."""
+    n = 0
+    with dest.open("wb") as out:
+        while True:
+            block = src.read(8 << 20)
+            if not block:
+                break
+            out.write(block)
+            n += len(block)
+    return n
+
+
+def remove_version(data_dir: Path, rel: str | Path) -> None:
+    shutil.rmtree(data_dir / rel, ignore_errors=True)
+
+
+@dataclass
+class LoadedDescriptors:
+    vectors: np.ndarray  # memmap (N, D)
+    view_ids: np.ndarray  # (N,) int64, row order
+    version: str
+
+
+def load_version(data_dir: Path, rel: str, version: str) -> LoadedDescriptors:
+    base = data_dir / rel
+    return LoadedDescriptors(
+        np.load(base / "vectors.npy", mmap_mode="r"), np.load(base / "view_ids.npy"), version
+    )
