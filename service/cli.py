@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -14,7 +16,7 @@ app = typer.Typer(
     no_args_is_help=True,
     help="benthic-vpr: footprint ground truth and VPR benchmark for seafloor imagery",
 )
-console = Console()
+console = Console(width=None if Console().is_terminal else 190)
 
 
 def _logging(verbose: bool) -> None:
@@ -78,6 +80,54 @@ def worker(
 
     console.print("benthic-vpr worker started")
     asyncio.run(run())
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option(help="report folder")] = Path("report"),
+    visits: Annotated[int, typer.Option(help="visits per site")] = 4,
+    views_per_visit: Annotated[int, typer.Option(help="views per visit")] = 1100,
+    seed: int = 7,
+    url: Annotated[str | None, typer.Option(help="use a running server instead of starting one")] = None,
+    site: Annotated[
+        list[str] | None, typer.Option(help="site kinds (default: coral, reef_plateau, boulders)")
+    ] = None,
+) -> None:
+    """The main job: simulate sites, ingest them through the API, print the paper's tables, write a report."""
+    from service.demo import local_server, run_demo
+    from service.report import gt_table, print_table, recall_table, stats_table, write_report
+
+    logging.basicConfig(level=logging.WARNING)
+    with contextlib.ExitStack() as stack:
+        base = url or stack.enter_context(local_server())
+        console.print(f"[bold]benthic-vpr demo[/] against {base}")
+        result = run_demo(
+            console, url=base, n_visits=visits, views_per_visit=views_per_visit, seed=seed, kinds=site
+        )
+    tables = [stats_table(result), recall_table(result), gt_table(result)]
+    for t in tables:
+        print_table(console, t)
+    index = write_report(result, out, tables)
+    console.print(f"\n[green]report written:[/] {index.resolve()}  ({result.seconds:.0f} s)")
+
+
+@app.command()
+def simulate(
+    out: Annotated[Path, typer.Argument(help="folder for the simulated survey files")],
+    kind: Annotated[str, typer.Option(help="coral | reef_plateau | flat | boulders | cliffs")] = "coral",
+    visits: int = 3,
+    views_per_visit: int = 2000,
+    seed: int = 0,
+    lat: float = -28.8133,
+    lon: float = 113.9466,
+) -> None:
+    """Simulate a site and write each visit's views (generic CSV), camera and simulated descriptors."""
+    from service.simulation.export import export_site
+    from service.simulation.survey import simulate_site
+
+    sim = simulate_site(kind, seed=seed, n_visits=visits, views_per_visit=views_per_visit, lat0=lat, lon0=lon)
+    for path in export_site(sim, out):
+        console.print(f"wrote {path}")
 
 
 @app.command("db-url")

@@ -101,12 +101,15 @@ class GroundTruth:
     footprint_links_total: int
 
 
-def _positions(conn: Connection, view_ids: np.ndarray) -> np.ndarray:
+def positions(conn: Connection, site_id: int, view_ids: np.ndarray) -> np.ndarray:
+    """(north, east) camera positions of ``view_ids`` in the site frame, in that order."""
     rows = conn.execute(
-        text("SELECT id, north, east FROM views WHERE id = ANY(:ids)"), {"ids": view_ids.tolist()}
+        text("SELECT id, north, east FROM views WHERE site_id = :s AND id = ANY(:ids)"),
+        {"s": site_id, "ids": view_ids.tolist()},
     ).all()
-    lookup = {r.id: (r.north, r.east) for r in rows}
-    return np.array([lookup[int(i)] for i in view_ids], dtype=np.float64).reshape(-1, 2)
+    ids = np.array([r.id for r in rows], dtype=np.int64)
+    xy = np.array([(r.north, r.east) for r in rows], dtype=np.float64).reshape(-1, 2)
+    return xy[_rows_of(ids, view_ids)]
 
 
 def ground_truth(
@@ -128,7 +131,9 @@ def ground_truth(
             )
         max_distance = distance_threshold(links.distance_m, 95.0)
     lq, ld, _ = location_links(
-        _positions(conn, pair.query.view_ids), _positions(conn, pair.db.view_ids), max_distance
+        positions(conn, pair.site_id, pair.query.view_ids),
+        positions(conn, pair.site_id, pair.db.view_ids),
+        max_distance,
     )
     return GroundTruth(kind, lq, ld, min_iou, float(max_distance), len(links))
 

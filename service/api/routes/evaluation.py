@@ -168,10 +168,11 @@ def list_descriptors(visit_id: int, engine: EngineDep) -> list[dict[str, Any]]:
         ]
 
 
-def _images(engine: Engine, view_ids: np.ndarray) -> dict[int, str]:
+def _images(engine: Engine, site_id: int, view_ids: np.ndarray) -> dict[int, str]:
     with engine.connect() as conn:
         rows = conn.execute(
-            text("SELECT id, image FROM views WHERE id = ANY(:ids)"), {"ids": view_ids.tolist()}
+            text("SELECT id, image FROM views WHERE site_id = :s AND id = ANY(:ids)"),
+            {"s": site_id, "ids": view_ids.tolist()},
         ).all()
     return {r.id: r.image for r in rows}
 
@@ -197,7 +198,7 @@ def get_retrievals(
     except EvaluationError as exc:
         raise _evaluation_error(exc) from None
     q_ids, d_ids = ev.pair.query.view_ids, ev.pair.db.view_ids
-    names = _images(engine, np.concatenate([q_ids, d_ids]))
+    names = _images(engine, ev.pair.site_id, np.concatenate([q_ids, d_ids]))
     rows = [
         (names[int(q_ids[i])], rank + 1, names[int(d_ids[j])], float(ev.distances[i, rank]))
         for i in range(len(q_ids))
@@ -275,8 +276,8 @@ def get_query_results(
         pos = {
             r.id: (r.image, r.lat, r.lon, r.altitude)
             for r in conn.execute(
-                text("SELECT id, image, lat, lon, altitude FROM views WHERE id = ANY(:ids)"),
-                {"ids": np.concatenate([q_ids, d_ids]).tolist()},
+                text("SELECT id, image, lat, lon, altitude FROM views WHERE site_id = :s AND id = ANY(:ids)"),
+                {"s": ev.pair.site_id, "ids": np.concatenate([q_ids, d_ids]).tolist()},
             ).all()
         }
     status = ev.result.status_at(k)

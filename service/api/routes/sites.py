@@ -134,3 +134,20 @@ def list_visits(site_id: int, engine: EngineDep) -> list[VisitOut]:
             .all()
         )
         return [visit_out(conn, i) for i in ids]
+
+
+@router.delete("/sites/{site_id}", status_code=204)
+def delete_site(site_id: int, engine: EngineDep) -> None:
+    """Delete a site with its visits, views, footprints, links, jobs and descriptor files."""
+    import shutil
+
+    from service.settings import get_settings
+
+    with engine.begin() as conn:
+        _site_out(conn, site_id)
+        for table in ("links", "link_pairs", "footprints", "descriptor_sets", "jobs"):
+            conn.execute(text(f"DELETE FROM {table} WHERE site_id = :s"), {"s": site_id})
+        conn.execute(text("DELETE FROM views WHERE site_id = :s"), {"s": site_id})
+        conn.execute(text("DELETE FROM visits WHERE site_id = :s"), {"s": site_id})
+        conn.execute(text("DELETE FROM sites WHERE id = :s"), {"s": site_id})
+    shutil.rmtree(get_settings().resolved_data_dir / "descriptors" / f"site{site_id}", ignore_errors=True)

@@ -1,0 +1,154 @@
+"""A small typed client of the public REST API (used by the demo, benchmarks and scripts)."""
+
+from __future__ import annotations
+
+import io
+import time
+from collections.abc import Callable
+from typing import Any
+
+import httpx
+import numpy as np
+
+from service.geometry.camera_model import Camera, Extrinsics
+from service.views_table import ViewTable
+
+
+class ApiCallError(RuntimeError):
+    def __init__(self, response: httpx.Response) -> None:
+        try:
+            detail = response.json().get("detail")
+        except ValueError:
+            detail = response.text
+        super().__init__(
+            f"{response.request.method} {response.request.url.path} -> {response.status_code}: {detail}"
+        )
+        self.status_code = response.status_code
+        self.detail = detail
+
+
+def views_payload(views: ViewTable) -> list[dict[str, Any]]:
+    """A ViewTable as the JSON views of ``POST /v1/visits/{id}/views``."""
+    out = []
+    ranges = views.corner_ranges
+    for i, name in enumerate(views.image):
+        v: dict[str, Any] = {
+            "image": name,
+            "lat": float(views.lat[i]),
+            "lon": float(views.lon[i]),
+            "depth": float(views.depth[i]),
+            "roll": float(views.roll[i]),
+            "pitch": float(views.pitch[i]),
+            "heading": float(views.heading[i]),
+        }
+        if views.timestamp is not None and np.isfinite(views.timestamp[i]):
+            v["timestamp"] = float(views.timestamp[i])
+        if np.isfinite(views.altitude[i]):
+            v["altitude"] = float(views.altitude[i])
+        if ranges is not None and np.isfinite(ranges[i]).all():
+            v["corner_ranges"] = [float(x) for x in ranges[i]]
+        out.append(v)
+    return out
+
+
+class BenthicClient:
+    def __init__(self, base_url: str, timeout: float = 600.0) -> None:
+        self.http = httpx.Client(base_url=base_url, timeout=timeout)
+
+    def close(self) -> None:
+        self.http.close()
+
+    def __enter__(self) -> BenthicClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _json(self, r: httpx.Response) -> Any:
+        if r.status_code >= 400:
+            raise ApiCallError(r)
+        return r.json()
+
+    def get(self, path: str, **params: Any) -> Any:
+        return self._json(self.http.get(path, params={k: v for k, v in params.items() if v is not None}))
+
+    def ensure_site(self, name: str, description: str = "") -> dict[str, Any]:
+        """Create the site, or return the existing one of that name (re-runs are idempotent)."""
+        r = self.http.post("/v1/sites", json={"name": name, "description": description})
+        if r.status_code == 409:
+            return next(s for s in self.get("/v1/sites") if s["name"] == name)
+        return self._json(r)
+
+    def fresh_site(self, name: str, description: str = "") -> dict[str, Any]:
+        """Create the site, replacing an existing one of that name (and everything in it)."""
+        for site in self.get("/v1/sites"):
+            if site["name"] == name:
+                r = self.http.delete(f"/v1/sites/{site['id']}")
+                if r.status_code >= 400:
+                    raise ApiCallError(r)
+        return self._json(self.http.post("/v1/sites", json={"name": name, "description": description}))
+
+    def ensure_visit(
+        self, site_id: int, name: str, date: str, camera: Camera, extrinsics: Extrinsics | None = None
+    ) -> dict[str, Any]:
+        body: dict[str, Any] = {
+            "name": name,
+            "date": date,
+            "camera": {
+                "width": camera.width,
+                "height": camera.height,
+                "fx": camera.fx,
+                "fy": camera.fy,
+                "cx": camera.cx,
+                "cy": camera.cy,
+            },
+        }
+        if extrinsics is not None:
+            body["camera_to_vehicle"] = {
+                "rotation": extrinsics.rotation.ravel().tolist(),
+                "translation": extrinsics.translation.tolist(),
+            }
+        r = self.http.post(f"/v1/sites/{site_id}/visits", json=body)
+        if r.status_code == 409:
+            return next(v for v in self.get(f"/v1/sites/{site_id}/visits") if v["name"] == name)
+        return self._json(r)
+
+    def post_views(self, visit_id: int, views: ViewTable) -> dict[str, Any]:
+        return self._json(
+            self.http.post(f"/v1/visits/{visit_id}/views", json={"views": views_payload(views)})
+        )
+
+    def wait_job(
+        self,
+        job_id: int,
+        on_progress: Callable[[dict[str, Any]], None] | None = None,
+        poll_s: float = 0.2,
+        timeout_s: float = 3600,
+    ) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            job = self.get(f"/v1/jobs/{job_id}")
+            if on_progress:
+                on_progress(job)
+            if job["status"] == "failed":
+                raise RuntimeError(f"job {job_id} failed: {job['error']}")
+            if job["status"] == "succeeded":
+                return job
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"job {job_id} still {job['status']} after {timeout_s} s")
+            time.sleep(poll_s)
+
+    def put_descriptors(
+        self, visit_id: int, model: str, vectors: np.ndarray, images: list[str]
+    ) -> dict[str, Any]:
+        buf = io.BytesIO()
+        np.save(buf, vectors)
+        return self._json(
+            self.http.put(
+                f"/v1/visits/{visit_id}/descriptors/{model}",
+                files={
+                    "descriptors": ("descriptors.npy", buf.getvalue(), "application/octet-stream"),
+                    "images": ("images.txt", "\n".join(images).encode(), "text/plain"),
+                },
+            )
+        )

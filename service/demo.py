@@ -1,0 +1,202 @@
+"""The main job (`make demo` / `benthic demo`): a simulated multi-year benthic survey, end to end.
+
+Reads like the paper's pipeline: simulate sites and visits → ingest every visit through the
+public API (footprints and links are computed by the worker) → upload each simulated model's
+descriptors → ask the API for visit-pair statistics, Recall@K under footprint and location
+ground truth, and per-query results → print the paper's three tables and write a report folder
+(HTML + PNG figures). Every number comes from this run; the descriptors are simulated (see
+service.simulation.descriptors), not a neural network.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from service.api_client import BenthicClient
+from service.simulation.descriptors import MODELS, describe_visit
+from service.simulation.survey import SimulatedSite, simulate_site
+
+# (kind, latitude, longitude, description): the paper's flat-ish coral site and two rugged ones
+DEMO_SITES: tuple[tuple[str, float, float, str], ...] = (
+    ("coral", -28.8133, 113.9466, "dense coral reef with ~1 m relief (like the paper's Site 1)"),
+    ("reef_plateau", -28.7084, 114.0135, "reef raised 6-8 m above a sand plain (like Site 2)"),
+    ("boulders", -41.2529, 148.3417, "boulder field, metres of relief in one view (like Site 4)"),
+)
+CURVE_KS = (1, 2, 3, 5, 7, 10, 15, 20, 25)
+
+
+@dataclass
+class DemoSite:
+    sim: SimulatedSite
+    site_id: int
+    visit_ids: list[int]
+    description: str
+    stats: list[dict[str, Any]] = field(default_factory=list)
+    bench_footprint: dict[str, Any] = field(default_factory=dict)
+    bench_location: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class DemoResult:
+    sites: list[DemoSite]
+    models: list[str]
+    map_pair: tuple[DemoSite, int, int] | None = None
+    map_queries: dict[str, Any] | None = None
+    map_footprints: tuple[dict[str, Any], dict[str, Any]] | None = None
+    seconds: float = 0.0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def local_server() -> Iterator[str]:
+    """The API with its in-process worker on a free loopback port, in a background thread."""
+    import uvicorn
+
+    from service.api.app import create_app
+    from service.db.engine import database_url, migrate
+
+    url = database_url()
+    migrate(url)
+    port = _free_port()
+    server = uvicorn.Server(
+        uvicorn.Config(
+            create_app(run_worker=True, database_url=url), host="127.0.0.1", port=port, log_level="warning"
+        )
+    )
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 60
+    while not server.started:
+        if time.monotonic() > deadline or not thread.is_alive():
+            raise RuntimeError("the API server did not start")
+        time.sleep(0.05)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(30)
+
+
+def run_demo(
+    console: Console,
+    *,
+    url: str,
+    n_visits: int = 4,
+    views_per_visit: int = 1100,
+    seed: int = 7,
+    kinds: list[str] | None = None,
+) -> DemoResult:
+    t0 = time.monotonic()
+    models = list(MODELS)
+    chosen = [s for s in DEMO_SITES if kinds is None or s[0] in kinds]
+    result = DemoResult([], models)
+    with BenthicClient(url) as api, _progress(console) as progress:
+        sims = []
+        task = progress.add_task("simulating surveys", total=len(chosen), note="")
+        for i, (kind, lat, lon, description) in enumerate(chosen):
+            sims.append(
+                (
+                    simulate_site(
+                        kind,
+                        seed=seed + i,
+                        n_visits=n_visits,
+                        views_per_visit=views_per_visit,
+                        lat0=lat,
+                        lon0=lon,
+                        name=f"demo-{kind}",
+                    ),
+                    description,
+                )
+            )
+            progress.advance(task)
+        for sim, description in sims:
+            result.sites.append(ingest_site(api, progress, sim, description))
+        task = progress.add_task(
+            "uploading simulated descriptors",
+            note="",
+            total=sum(len(s.visit_ids) for s in result.sites) * len(models),
+        )
+        for site in result.sites:
+            for k, visit_id in enumerate(site.visit_ids):
+                for model in models:
+                    vectors = describe_visit(site.sim, k, model)
+                    api.put_descriptors(visit_id, model, vectors, site.sim.visits[k].views.image)
+                    progress.advance(task)
+        task = progress.add_task("evaluating visit pairs", total=len(result.sites), note="")
+        for site in result.sites:
+            evaluate_site(api, site, models)
+            progress.advance(task)
+        result.map_pair = _pick_map_pair(result.sites)
+        if result.map_pair is not None:
+            site, q, d = result.map_pair
+            result.map_queries = api.get(
+                f"/v1/visit-pairs/{q}/{d}/queries", model=models[0], k=5, format="geojson"
+            )
+            result.map_footprints = (
+                api.get(f"/v1/visits/{d}/footprints"),
+                api.get(f"/v1/visits/{q}/footprints"),
+            )
+    result.seconds = time.monotonic() - t0
+    return result
+
+
+def _progress(console: Console) -> Progress:
+    return Progress(
+        TextColumn("{task.description:<34}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[note]}", markup=False),
+        TimeElapsedColumn(),
+        console=console,
+    )
+
+
+def ingest_site(api: BenthicClient, progress: Progress, sim: SimulatedSite, description: str) -> DemoSite:
+    site = api.fresh_site(sim.name, f"simulated: {description}")
+    visit_ids = []
+    for visit in sim.visits:
+        v = api.ensure_visit(site["id"], visit.name, visit.date, sim.camera, sim.extrinsics)
+        accepted = api.post_views(v["id"], visit.views)
+        task = progress.add_task(f"{sim.name} {visit.date[:4]}: {len(visit.views)} views", total=100, note="")
+        api.wait_job(
+            accepted["job_id"],
+            lambda j, t=task: progress.update(
+                t, completed=100 * j["progress"], note=(j.get("message") or "")[:40]
+            ),
+        )
+        progress.update(task, completed=100, note="footprints + links stored")
+        visit_ids.append(v["id"])
+    return DemoSite(sim, site["id"], visit_ids, description)
+
+
+def evaluate_site(api: BenthicClient, site: DemoSite, models: list[str]) -> None:
+    ks = ",".join(str(k) for k in CURVE_KS)
+    site.bench_footprint = api.get(f"/v1/sites/{site.site_id}/benchmark", model=",".join(models), k=ks)
+    site.bench_location = api.get(
+        f"/v1/sites/{site.site_id}/benchmark", model=",".join(models), k="1,10", ground_truth="location"
+    )
+    for row in site.bench_footprint["rows"]:
+        if row["model"] == models[0]:
+            site.stats.append(api.get(f"/v1/visit-pairs/{row['query_visit_id']}/{row['db_visit_id']}/stats"))
+
+
+def _pick_map_pair(sites: list[DemoSite]) -> tuple[DemoSite, int, int] | None:
+    """The rugged site's first → second visit: where footprints and distances disagree most."""
+    for site in sorted(sites, key=lambda s: s.sim.kind != "reef_plateau"):
+        if len(site.visit_ids) >= 2:
+            return site, site.visit_ids[1], site.visit_ids[0]
+    return None
