@@ -12,21 +12,26 @@ What is exact, and where the fallback applies
   of the ring have the same non-zero sign, which for a quadrilateral also proves it simple) with
   Sutherland–Hodgman in a numba kernel, in coordinates shifted to a local origin (the first
   vertex of A). For footprints metres apart that shift is an exact subtraction (Sterbenz), so a
-  ~2e-5 degree footprint at lon 148 keeps all 53 bits of its shape instead of the ~30 left in
-  absolute coordinates. No tolerances, no snapping: the only errors are the rounding of the
-  intersection points and of the shoelace sums, ~1e-16 relative to the footprint size.
+  ~2e-5 degree footprint at lon 148 keeps all 53 bits of its shape instead of the ~29 left in
+  absolute coordinates. No tolerances: the only errors are the rounding of the intersection
+  points and of the shoelace sums, ~1e-16 relative to the footprint size. A quad inside the
+  other (or identical to it) contributes its own area, so identical quads give exactly 1.
 * GEOS rounding (default, ``geos_rounding=True``): GEOS computes the same intersection polygon
-  but stores its new vertices as absolute doubles, and a 1e-5 degree footprint at lon 148 spans
-  only ~3.5e8 units in the last place of its coordinates, so GEOS' IoU differs from the exact one
-  by up to ~4e-9 (measured: 3.8e-9 on 20,000 random pairs, checked against rational arithmetic).
-  To give the same links as PostGIS, the kernel rounds the vertices of each final intersection
-  polygon to the absolute double grid (``(x + x0) − x0``) before the shoelace; it then agrees
-  with GEOS to ~1e-15. ``geos_rounding=False`` skips that and returns the exact ratio (~1e-15 from
-  the rational result). Intermediate Sutherland–Hodgman vertices are never rounded: that would
-  tilt the edges clipped later.
+  but stores its new vertices as absolute doubles; a 1e-5 degree footprint at lon 148 spans only
+  ~3.5e8 units in the last place, so GEOS' IoU is off the exact one by up to ~4e-9 (measured
+  3.8e-9 on 20,000 random pairs against rational arithmetic). To give the same links as PostGIS,
+  the kernel rounds the vertices of the final intersection polygon to the absolute double grid,
+  ``(x + x0) − x0``, before the shoelace; it then agrees with GEOS to ~1e-15 (measured max 6.7e-16
+  on 20,000 random and 200,000 benchmark pairs). Intermediate Sutherland–Hodgman vertices are
+  never rounded: that would tilt the edges clipped later. ``geos_rounding=False`` returns the
+  exact ratio instead (within ~5e-16 of rational arithmetic).
+* Not emulated: GEOS' own handling of ill-conditioned nodes (a vertex within ~1e-14 degree of the
+  other quad's edge, or intersection points that fall exactly half-way between two doubles,
+  as coordinates on a coarse decimal grid produce). There GEOS and the kernel round such nodes
+  differently and differ by up to ~2e-9 (measured 6.5e-10 with a corner on the other quad's edge,
+  1.5e-9 with small-integer multiples of 1e-5 degree), each about as far from the exact IoU.
 * Pairs whose bounding boxes are disjoint or only touch get IoU 0 without clipping. An
-  intersection made of touching edges or corners has zero area, so IoU 0. Identical quads give 1;
-  containment gives the area ratio.
+  intersection made of touching edges or corners has zero area, so IoU 0.
 * The fallback: :func:`pair_iou` hands to GEOS (:func:`pair_iou_shapely`) exactly the pairs where
   at least one quad is not strictly convex — non-convex (dart, arrow), self-intersecting (bow-tie),
   degenerate (repeated or collinear corners, zero area) or with non-finite coordinates — plus any
@@ -142,58 +147,6 @@ def _contains(outer: np.ndarray, inner: np.ndarray) -> bool:
     return True
 
 
-@nb.njit(cache=True, nogil=True, inline="always")
-def _point_segment_distance(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
-    """GEOS ``Distance::pointToSegment``."""
-    dx = bx - ax
-    dy = by - ay
-    len2 = dx * dx + dy * dy
-    if len2 == 0.0:
-        return np.hypot(px - ax, py - ay)
-    r = ((px - ax) * dx + (py - ay) * dy) / len2
-    if r <= 0.0:
-        return np.hypot(px - ax, py - ay)
-    if r >= 1.0:
-        return np.hypot(px - bx, py - by)
-    return abs(((ay - py) * dx - (ax - px) * dy) / len2) * np.sqrt(len2)
-
-
-@nb.njit(cache=True, nogil=True, inline="always")
-def _in_envelope(x: float, y: float, ax: float, ay: float, bx: float, by: float) -> bool:
-    return min(ax, bx) <= x <= max(ax, bx) and min(ay, by) <= y <= max(ay, by)
-
-
-@nb.njit(cache=True, nogil=True)
-def _geos_node(ring: np.ndarray, j: int, clip: np.ndarray, e: int, subject: np.ndarray, k: int) -> None:
-    """GEOS' rule for a computed node of clip edge ``e`` and subject edge ``k`` (ring[j], rounded).
-
-    GEOS' LineIntersector replaces a node that falls outside either segment's envelope (an
-    ill-conditioned crossing, e.g. a vertex within rounding of the other edge) by the segment
-    endpoint nearest to the other segment.
-    """
-    x = ring[j, 0]
-    y = ring[j, 1]
-    p1x, p1y = clip[e, 0], clip[e, 1]
-    p2x, p2y = clip[(e + 1) % 4, 0], clip[(e + 1) % 4, 1]
-    q1x, q1y = subject[k, 0], subject[k, 1]
-    q2x, q2y = subject[(k + 1) % 4, 0], subject[(k + 1) % 4, 1]
-    if _in_envelope(x, y, p1x, p1y, p2x, p2y) and _in_envelope(x, y, q1x, q1y, q2x, q2y):
-        return
-    bx, by = p1x, p1y
-    best = _point_segment_distance(p1x, p1y, q1x, q1y, q2x, q2y)
-    d = _point_segment_distance(p2x, p2y, q1x, q1y, q2x, q2y)
-    if d < best:
-        best, bx, by = d, p2x, p2y
-    d = _point_segment_distance(q1x, q1y, p1x, p1y, p2x, p2y)
-    if d < best:
-        best, bx, by = d, q1x, q1y
-    d = _point_segment_distance(q2x, q2y, p1x, p1y, p2x, p2y)
-    if d < best:
-        bx, by = q2x, q2y
-    ring[j, 0] = bx
-    ring[j, 1] = by
-
-
 @nb.njit(cache=True, nogil=True)
 def _clip_area(
     clip: np.ndarray,
@@ -203,15 +156,11 @@ def _clip_area(
     geos_rounding: bool,
     buf_a: np.ndarray,
     buf_b: np.ndarray,
-    lab_a: np.ndarray,
-    lab_b: np.ndarray,
     side: np.ndarray,
 ) -> float:
     """Area of (convex CCW quad ``clip``) ∩ (convex CCW quad ``subject``), both shifted by (ox, oy).
 
-    Sutherland–Hodgman: the subject ring is clipped by each edge's inner half-plane in turn. Every
-    ring vertex carries the label of the input edge its outgoing ring edge lies on (subject edge k
-    → k, clip edge e → 4 + e), so a vertex between a clip and a subject edge is known as their node.
+    Sutherland–Hodgman: the subject ring is clipped by each edge's inner half-plane in turn.
     Returns -1.0 if the vertex buffer would overflow (the caller then falls back to GEOS), -2.0 if
     no edge cut the subject (it lies inside the clip quad).
     """
@@ -219,9 +168,7 @@ def _clip_area(
     for i in range(4):
         buf_a[i, 0] = subject[i, 0]
         buf_a[i, 1] = subject[i, 1]
-        lab_a[i] = i
     src, dst = buf_a, buf_b
-    lsrc, ldst = lab_a, lab_b
     cut = False
     for e in range(4):
         ax = clip[e, 0]
@@ -248,38 +195,26 @@ def _clip_area(
                 t = sp / (sp - sc)
                 dst[m, 0] = src[p, 0] + t * (src[j, 0] - src[p, 0])
                 dst[m, 1] = src[p, 1] + t * (src[j, 1] - src[p, 1])
-                # entering: the ring goes on along the cut edge; leaving: along the clip edge
-                ldst[m] = lsrc[p] if sp < 0.0 else 4 + e
                 m += 1
             if sc >= 0.0:
                 if m >= _MAX_VERTS:
                     return -1.0
                 dst[m, 0] = src[j, 0]
                 dst[m, 1] = src[j, 1]
-                nxt = j + 1 if j + 1 < n else 0
-                ldst[m] = 4 + e if (sc == 0.0 and side[nxt] < 0.0) else lsrc[j]
                 m += 1
         n = m
         if n < 3:
             return 0.0
         src, dst = dst, src
-        lsrc, ldst = ldst, lsrc
     if not cut:
         return -2.0
     if geos_rounding:
         # Store the result's vertices on the absolute double grid, as GEOS does (input vertices
-        # are unchanged: their shift is exact), and apply GEOS' envelope rule to the nodes. Only
-        # the final vertices: rounding intermediate ones would tilt the edges clipped later.
+        # are unchanged: their shift is exact). Only the final ones: rounding intermediate
+        # vertices would tilt the edges clipped later.
         for j in range(n):
             src[j, 0] = (src[j, 0] + ox) - ox
             src[j, 1] = (src[j, 1] + oy) - oy
-        for j in range(n):
-            l_in = lsrc[j - 1 if j > 0 else n - 1]
-            l_out = lsrc[j]
-            if (l_in < 4) != (l_out < 4):
-                e = max(l_in, l_out) - 4
-                k = min(l_in, l_out)
-                _geos_node(src, j, clip, e, subject, k)
     twice_area = 0.0
     x0 = src[0, 0]
     y0 = src[0, 1]
@@ -309,8 +244,6 @@ def _pair_iou_kernel(
     qb = np.empty((4, 2))
     buf_a = np.empty((_MAX_VERTS, 2))
     buf_b = np.empty((_MAX_VERTS, 2))
-    lab_a = np.empty(_MAX_VERTS, dtype=np.int64)
-    lab_b = np.empty(_MAX_VERTS, dtype=np.int64)
     side = np.empty(_MAX_VERTS)
     for p in range(ia.shape[0]):
         a = ia[p]
@@ -339,7 +272,7 @@ def _pair_iou_kernel(
         if _contains(qb, qa):
             inter = area_a[a]
         else:
-            inter = _clip_area(qa, qb, ox, oy, geos_rounding, buf_a, buf_b, lab_a, lab_b, side)
+            inter = _clip_area(qa, qb, ox, oy, geos_rounding, buf_a, buf_b, side)
             if inter == -2.0:
                 inter = area_b[b]
         if inter < 0.0:
@@ -427,8 +360,8 @@ def pair_iou(
     ``ia``/``ib`` are int64 index arrays of length P. Strictly convex pairs go through the numba
     clipper; pairs with a non-convex, self-intersecting, degenerate or non-finite quad go through
     :func:`pair_iou_shapely` (see the module docstring). ``geos_rounding`` rounds the intersection
-    vertices to absolute doubles as GEOS/PostGIS do (agreement ~1e-15); ``False`` gives the exact
-    ratio. Result in [0, 1] (NaN for non-finite input).
+    vertices to absolute doubles as GEOS/PostGIS do (agreement ~1e-15 on generic input); ``False``
+    gives the exact ratio. Result in [0, 1] (NaN for non-finite input).
     """
     ca, cb, ja, jb = _check_inputs(corners_a, corners_b, ia, ib)
     p = ja.shape[0]
