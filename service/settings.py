@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -24,6 +25,10 @@ class Settings(BaseSettings):
     default_min_iou: float = 0.07
     stored_min_iou: float = Field(
         default=0.0, description="links with IoU above this are materialised; queries may filter above it"
+    )
+    link_candidates: Literal["memory", "gist"] = Field(
+        default="memory",
+        description="candidate pairs for linking: an in-memory STRtree of exact bounding boxes, or the GiST index",
     )
     faiss_index: str = Field(default="Flat", description="FAISS index_factory string for database visits")
     job_stall_seconds: float = Field(

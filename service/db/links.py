@@ -1,10 +1,11 @@
 """Footprint links between two visits of a site (seed eq. camera_footprint_linking).
 
-Candidates come from the GiST index (``&&``, the index half of ``ST_Intersects``); the exact
-IoU of every candidate is computed by the convex clipper in ``service.geometry.polygon_iou``
-on the stored WGS84 coordinates — the same numbers GEOS would give — and pairs with
-IoU > the stored floor are materialised. Links are stored once per unordered visit pair
-(``visit_a < visit_b``) and served in either direction.
+Candidates are the footprint pairs whose bounding boxes overlap — from an in-memory STRtree of
+exact boxes (default) or from the GiST index (``&&``, the index half of ``ST_Intersects``;
+``BENTHIC_LINK_CANDIDATES=gist``). The exact IoU of every candidate is computed by the convex
+clipper in ``service.geometry.polygon_iou`` on the stored WGS84 coordinates — the numbers GEOS
+gives — and pairs with IoU > the stored floor are written with one binary COPY. Links are
+stored once per unordered visit pair (``visit_a < visit_b``) and served in either direction.
 """
 
 from __future__ import annotations
@@ -13,34 +14,51 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from sqlalchemy import Connection, text
 
-from service.db.copy import copy_rows, driver_connection
+from service.db.copy import copy_fixed_width, driver_connection
 from service.db.footprints import StoredFootprints, load_footprints
 from service.geometry.polygon_iou import pair_iou
+from service.settings import get_settings
 
 
 def ordered(visit_x: int, visit_y: int) -> tuple[int, int]:
     return (visit_x, visit_y) if visit_x < visit_y else (visit_y, visit_x)
 
 
-def candidate_pairs(
+def candidate_pairs_gist(
     conn: Connection, site_id: int, visit_a: int, visit_b: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(view_a, view_b) ids of footprints whose bounding boxes overlap, via the GiST index."""
+    """(view_a, view_b) ids of footprints whose bounding boxes overlap, from the GiST index (``&&``).
+
+    ``&&`` is the index half of ``ST_Intersects``; the exact test is left to the IoU kernel
+    (IoU > 0 implies intersection). GiST keeps float4 boxes, so it returns about twice the
+    candidates of exact boxes; the ids travel back as one bytea of big-endian int8 pairs.
+    """
     pg = driver_connection(conn)
     with pg.cursor(binary=True) as cur:
         cur.execute(
-            "SELECT a.view_id, b.view_id FROM footprints a JOIN footprints b "
-            "ON b.site_id = a.site_id AND b.geom && a.geom "
+            "SELECT string_agg(int8send(a.view_id) || int8send(b.view_id), ''::bytea) FROM footprints a "
+            "JOIN footprints b ON b.site_id = a.site_id AND b.geom && a.geom "
             "WHERE a.site_id = %s AND a.visit_id = %s AND b.visit_id = %s",
             (site_id, visit_a, visit_b),
         )
-        rows = cur.fetchall()
-    if not rows:
+        blob = cur.fetchone()[0]  # type: ignore[index]
+    pairs = np.frombuffer(blob or b"", dtype=">i8").reshape(-1, 2).astype(np.int64)
+    return pairs[:, 0].copy(), pairs[:, 1].copy()
+
+
+def candidate_pairs_memory(fa: StoredFootprints, fb: StoredFootprints) -> tuple[np.ndarray, np.ndarray]:
+    """Row indices (ia, ib) of footprint pairs whose exact bounding boxes overlap (an STRtree, the same
+    R-tree idea as the GiST index, over the two visits' footprints already in memory)."""
+    if len(fa) == 0 or len(fb) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    arr = np.asarray(rows, dtype=np.int64)
-    return arr[:, 0], arr[:, 1]
+    lo_a, hi_a = fa.corners_lonlat.min(axis=1), fa.corners_lonlat.max(axis=1)
+    lo_b, hi_b = fb.corners_lonlat.min(axis=1), fb.corners_lonlat.max(axis=1)
+    tree = shapely.STRtree(shapely.box(lo_a[:, 0], lo_a[:, 1], hi_a[:, 0], hi_a[:, 1]))
+    ib, ia = tree.query(shapely.box(lo_b[:, 0], lo_b[:, 1], hi_b[:, 0], hi_b[:, 1]))
+    return ia.astype(np.int64), ib.astype(np.int64)
 
 
 @dataclass
@@ -52,11 +70,9 @@ class PairLinks:
 
 
 def link_footprints(
-    fa: StoredFootprints, fb: StoredFootprints, cand_a: np.ndarray, cand_b: np.ndarray, min_iou: float
+    fa: StoredFootprints, fb: StoredFootprints, ia: np.ndarray, ib: np.ndarray, min_iou: float
 ) -> PairLinks:
-    """IoU of candidate pairs (ids) and the pairs above ``min_iou``, with camera distances."""
-    ia = np.searchsorted(fa.view_ids, cand_a)
-    ib = np.searchsorted(fb.view_ids, cand_b)
+    """IoU of candidate pairs (row indices) and the pairs above ``min_iou``, with camera distances."""
     iou = pair_iou(fa.corners_lonlat, fb.corners_lonlat, ia, ib)
     keep = iou > min_iou
     ia, ib, iou = ia[keep], ib[keep], iou[keep]
@@ -70,27 +86,29 @@ def compute_pair_links(conn: Connection, site_id: int, visit_x: int, visit_y: in
     """Recompute and replace the links of a visit pair (caller holds the transaction)."""
     va, vb = ordered(visit_x, visit_y)
     fa, fb = load_footprints(conn, va), load_footprints(conn, vb)
-    cand_a, cand_b = candidate_pairs(conn, site_id, va, vb)
-    links = link_footprints(fa, fb, cand_a, cand_b, min_iou)
+    if get_settings().link_candidates == "gist":
+        cand_a, cand_b = candidate_pairs_gist(conn, site_id, va, vb)
+        ia, ib = np.searchsorted(fa.view_ids, cand_a), np.searchsorted(fb.view_ids, cand_b)
+    else:
+        ia, ib = candidate_pairs_memory(fa, fb)
+    links = link_footprints(fa, fb, ia, ib, min_iou)
     conn.execute(
         text("DELETE FROM links WHERE site_id = :s AND visit_a = :a AND visit_b = :b"),
         {"s": site_id, "a": va, "b": vb},
     )
     view_a, view_b = fa.view_ids[links.ia], fb.view_ids[links.ib]
-    copy_rows(
+    copy_fixed_width(
         conn,
         "links",
-        ("site_id", "visit_a", "visit_b", "view_a", "view_b", "iou", "distance_m"),
-        zip(
-            [site_id] * len(view_a),
-            [va] * len(view_a),
-            [vb] * len(view_a),
-            view_a.tolist(),
-            view_b.tolist(),
-            links.iou.tolist(),
-            links.distance_m.tolist(),
-            strict=True,
-        ),
+        [
+            ("site_id", "int4", site_id),
+            ("visit_a", "int4", va),
+            ("visit_b", "int4", vb),
+            ("view_a", "int8", view_a),
+            ("view_b", "int8", view_b),
+            ("iou", "float8", links.iou),
+            ("distance_m", "float8", links.distance_m),
+        ],
     )
     conn.execute(
         text(

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from sqlalchemy import Connection, text
 
-from service.db.copy import copy_rows, pg_array
+from service.db.copy_binary import copy_binary, float8_array_column, float8_column, text_column
 from service.geometry.geodesy import LocalFrame
 from service.views_table import ViewTable
 
@@ -36,42 +36,34 @@ class UpsertResult:
     unchanged: int
 
 
-def _nan_to_none(x: float) -> float | None:
-    return None if not np.isfinite(x) else float(x)
-
-
 def upsert_views(
     conn: Connection, site_id: int, visit_id: int, views: ViewTable, frame: LocalFrame
 ) -> UpsertResult:
-    """Insert new views and update changed ones, keyed by (visit, image); one COPY, one statement."""
+    """Insert new views and update changed ones, keyed by (visit, image); one COPY, one statement.
+
+    The COPY is encoded column-wise in binary (:mod:`service.db.copy_binary`): NaN timestamps and
+    altitudes are NULL, corner ranges keep NULL elements for unknown corners (NULL when none is
+    known), rig rotations and given footprints are stored as they are.
+    """
     north, east = frame.to_local(views.lat, views.lon)
     n = len(views)
     ts = views.timestamp if views.timestamp is not None else np.full(n, np.nan)
-    cr = views.corner_ranges
-    rlc = views.rotation_local_camera
-    fp = views.footprint_lonlat
-
-    def rows():  # type: ignore[no-untyped-def]
-        for i in range(n):
-            ranges = None
-            if cr is not None and np.isfinite(cr[i]).any():
-                ranges = [None if not np.isfinite(v) else float(v) for v in cr[i]]
-            yield (
-                views.image[i],
-                _nan_to_none(ts[i]),
-                float(views.lat[i]),
-                float(views.lon[i]),
-                float(views.depth[i]),
-                float(views.roll[i]),
-                float(views.pitch[i]),
-                float(views.heading[i]),
-                _nan_to_none(views.altitude[i]),
-                ranges,
-                None if rlc is None else pg_array(rlc[i].ravel()),
-                None if fp is None else pg_array(fp[i].ravel()),
-                float(north[i]),
-                float(east[i]),
-            )
+    columns = [
+        text_column(views.image),
+        float8_column(ts),
+        *(
+            float8_column(getattr(views, c), nan_is_null=False)
+            for c in ("lat", "lon", "depth", "roll", "pitch", "heading")
+        ),
+        float8_column(views.altitude),
+        float8_array_column(views.corner_ranges, n, nan_elements_null=True, null_when_all_missing=True),
+        float8_array_column(
+            views.rotation_local_camera, n, nan_elements_null=False, null_when_all_missing=False
+        ),
+        float8_array_column(views.footprint_lonlat, n, nan_elements_null=False, null_when_all_missing=False),
+        float8_column(north, nan_is_null=False),
+        float8_column(east, nan_is_null=False),
+    ]
 
     conn.execute(
         text(
@@ -81,7 +73,8 @@ def upsert_views(
             "east float8) ON COMMIT DELETE ROWS"
         )
     )
-    copy_rows(conn, "incoming_views", _COLUMNS, rows())
+    conn.execute(text("TRUNCATE incoming_views"))  # an earlier upsert in this transaction left rows
+    copy_binary(conn, "incoming_views", _COLUMNS, columns)
     cols = ", ".join(_COLUMNS)
     excluded = ", ".join(f"EXCLUDED.{c}" for c in _COLUMNS[1:])
     current = ", ".join(f"views.{c}" for c in _COLUMNS[1:])
@@ -107,29 +100,38 @@ class StoredViews:
     east: np.ndarray
 
 
+def _array_column(values: tuple[list[float | None] | None, ...], k: int) -> np.ndarray | None:
+    """(n, k) float array of a ``float8[]`` column; NULL rows and elements → NaN; ``None`` if all NULL."""
+    present = [i for i, v in enumerate(values) if v is not None]
+    if not present:
+        return None
+    if len(present) == len(values):
+        return np.array(values, dtype=np.float64).reshape(len(values), k)  # None elements → NaN
+    out = np.full((len(values), k), np.nan)
+    out[present] = np.array([values[i] for i in present], dtype=np.float64).reshape(len(present), k)
+    return out
+
+
 def load_views(conn: Connection, visit_id: int) -> StoredViews:
+    """All views of a visit, ordered by id, as columns (NULL → NaN).
+
+    Rig rotations and given footprints are (n, 3, 3) and (n, 4, 2) arrays when any view has them
+    (NaN rows for the others), ``None`` when no view has them.
+    """
     rows = conn.execute(
         text(f"SELECT id, {', '.join(_COLUMNS)} FROM views WHERE visit_id = :v ORDER BY id"), {"v": visit_id}
     ).all()
     n = len(rows)
+    columns = dict(zip(("id", *_COLUMNS), zip(*rows, strict=True), strict=True)) if n else {}
 
     def col(name: str) -> np.ndarray:
-        return np.array(
-            [np.nan if getattr(r, name) is None else getattr(r, name) for r in rows], dtype=np.float64
-        )
+        return np.array(columns[name], dtype=np.float64) if n else np.zeros(0)  # None → NaN
 
-    corner = np.full((n, 4), np.nan)
-    rlc = None
-    fp = None
-    for i, r in enumerate(rows):
-        if r.corner_ranges is not None:
-            corner[i] = [np.nan if v is None else v for v in r.corner_ranges]
-    if n and rows[0].rotation_local_camera is not None:
-        rlc = np.array([r.rotation_local_camera for r in rows], dtype=np.float64).reshape(n, 3, 3)
-    if n and rows[0].footprint_given is not None:
-        fp = np.array([r.footprint_given for r in rows], dtype=np.float64).reshape(n, 4, 2)
+    corner = _array_column(columns["corner_ranges"], 4) if n else None
+    rlc = _array_column(columns["rotation_local_camera"], 9) if n else None
+    fp = _array_column(columns["footprint_given"], 8) if n else None
     table = ViewTable(
-        image=[r.image for r in rows],
+        image=list(columns["image"]) if n else [],
         lat=col("lat"),
         lon=col("lon"),
         depth=col("depth"),
@@ -138,11 +140,12 @@ def load_views(conn: Connection, visit_id: int) -> StoredViews:
         heading=col("heading"),
         altitude=col("altitude"),
         timestamp=col("timestamp"),
-        corner_ranges=corner,
-        rotation_local_camera=rlc,
-        footprint_lonlat=fp,
+        corner_ranges=corner if corner is not None else np.full((n, 4), np.nan),
+        rotation_local_camera=None if rlc is None else rlc.reshape(n, 3, 3),
+        footprint_lonlat=None if fp is None else fp.reshape(n, 4, 2),
     )
-    return StoredViews(np.array([r.id for r in rows], dtype=np.int64), table, col("north"), col("east"))
+    ids = np.array(columns["id"], dtype=np.int64) if n else np.zeros(0, np.int64)
+    return StoredViews(ids, table, col("north"), col("east"))
 
 
 def count_rows(conn: Connection, visit_id: int) -> int:

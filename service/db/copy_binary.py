@@ -1,0 +1,158 @@
+"""Bulk COPY in PostgreSQL's binary format, encoded column by column with numpy.
+
+``psycopg``'s ``Copy.write_row`` adapts every value of every row in Python (for ``float8[]``
+columns that includes a regular-expression check per element): a 20,000-view upsert spent
+~1.4 s there. Here each column is encoded for all rows at once (big-endian values with their
+length prefixes, as structured numpy arrays), the rows are interleaved with one scatter, and
+the stream is sent in large blocks with ``Copy.write``. Floats travel as IEEE doubles, so values
+(NaN and ±inf included) arrive bit for bit.
+
+Format (PostgreSQL docs, COPY "Binary Format"): signature, flags, header extension, then per
+row an int16 field count and per field an int32 byte length (-1 = NULL) and the value in the
+type's binary ``send`` form; an int16 -1 trailer. ``float8[]`` values are ``array_send``:
+ndim, has-null flag, element type OID, per dimension size and lower bound, then the elements
+each with its own length (-1 = NULL element).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from sqlalchemy import Connection
+
+from service.db.copy import driver_connection
+
+SIGNATURE = b"PGCOPY\n\xff\r\n\x00" + b"\x00\x00\x00\x00" + b"\x00\x00\x00\x00"
+TRAILER = b"\xff\xff"
+FLOAT8_OID = 701
+CHUNK_ROWS = 50_000
+_VALUE = np.dtype([("len", ">i4"), ("v", ">f8")])  # 12 bytes: length prefix + double
+_ARRAY_HEADER = np.dtype(
+    [("len", ">i4"), ("ndim", ">i4"), ("hasnull", ">i4"), ("oid", ">i4"), ("dim", ">i4"), ("lb", ">i4")]
+)
+
+
+@dataclass(frozen=True)
+class BinaryColumn:
+    """The encoded field (length prefix included) of every row, back to back."""
+
+    data: np.ndarray  # uint8
+    lengths: np.ndarray  # int64 (n,), bytes per row
+
+    def __len__(self) -> int:
+        return len(self.lengths)
+
+    def rows(self, lo: int, hi: int) -> BinaryColumn:
+        offsets = np.concatenate([[0], np.cumsum(self.lengths)])
+        return BinaryColumn(self.data[offsets[lo] : offsets[hi]], self.lengths[lo:hi])
+
+
+def float8_column(values: np.ndarray, *, nan_is_null: bool = True) -> BinaryColumn:
+    """A ``float8`` column; non-finite values → NULL when ``nan_is_null``, else sent as they are."""
+    arr = np.asarray(values, dtype=np.float64).ravel()
+    n = arr.size
+    null = ~np.isfinite(arr) if nan_is_null else np.zeros(n, dtype=bool)
+    rec = np.empty(n, dtype=_VALUE)
+    rec["v"] = arr
+    rec["len"] = np.where(null, -1, 8)
+    lengths = np.where(null, 4, 12).astype(np.int64)
+    keep = np.arange(12)[None, :] < lengths[:, None]
+    return BinaryColumn(rec.view(np.uint8).reshape(n, 12)[keep], lengths)
+
+
+def float8_array_column(
+    values: np.ndarray | None, n: int, *, nan_elements_null: bool, null_when_all_missing: bool
+) -> BinaryColumn:
+    """A ``float8[]`` column from the rows of an (n, k) array (``None`` → NULL in every row).
+
+    ``nan_elements_null``: non-finite elements become NULL elements (else sent as they are).
+    ``null_when_all_missing``: a row without any finite element becomes a NULL array.
+    """
+    if values is None:
+        return BinaryColumn(np.full(4 * n, 0xFF, dtype=np.uint8), np.full(n, 4, dtype=np.int64))
+    arr = np.asarray(values, dtype=np.float64).reshape(n, -1)
+    k = arr.shape[1]
+    finite = np.isfinite(arr)
+    elem_null = ~finite if nan_elements_null else np.zeros_like(finite)
+    elem = np.empty((n, k), dtype=_VALUE)
+    elem["v"] = arr
+    elem["len"] = np.where(elem_null, -1, 8)
+    elem_bytes = np.where(elem_null, 4, 12)
+    header = np.empty(n, dtype=_ARRAY_HEADER)
+    header["len"] = 20 + elem_bytes.sum(axis=1)
+    header["ndim"] = 1
+    header["hasnull"] = elem_null.any(axis=1)
+    header["oid"] = FLOAT8_OID
+    header["dim"] = k
+    header["lb"] = 1
+    matrix = np.concatenate(
+        [header.view(np.uint8).reshape(n, 24), elem.view(np.uint8).reshape(n, 12 * k)], axis=1
+    )
+    keep = np.concatenate(
+        [
+            np.ones((n, 24), dtype=bool),
+            (np.arange(12)[None, None, :] < elem_bytes[:, :, None]).reshape(n, 12 * k),
+        ],
+        axis=1,
+    )
+    lengths = 24 + elem_bytes.sum(axis=1).astype(np.int64)
+    if null_when_all_missing:
+        row_null = ~finite.any(axis=1)
+        if row_null.any():
+            matrix[row_null, :4] = 0xFF
+            keep[row_null, 4:] = False
+            lengths[row_null] = 4
+    return BinaryColumn(matrix[keep], lengths)
+
+
+def text_column(values: Sequence[str | None]) -> BinaryColumn:
+    """A ``text`` column (UTF-8); ``None`` → NULL."""
+    encoded = [None if v is None else v.encode() for v in values]
+    lengths = np.array([4 if b is None else 4 + len(b) for b in encoded], dtype=np.int64)
+    data = b"".join(b"\xff\xff\xff\xff" if b is None else len(b).to_bytes(4, "big") + b for b in encoded)
+    return BinaryColumn(np.frombuffer(data, dtype=np.uint8), lengths)
+
+
+def encode_tuples(columns: Sequence[BinaryColumn]) -> bytes:
+    """The tuples (no signature, no trailer) of the rows formed by the aligned ``columns``."""
+    n = len(columns[0])
+    widths = np.stack([c.lengths for c in columns], axis=1)  # (n, F)
+    row_len = 2 + widths.sum(axis=1)
+    row_start = np.concatenate([[0], np.cumsum(row_len)[:-1]]).astype(np.int64)
+    out = np.empty(int(row_len.sum()), dtype=np.uint8)
+    count = len(columns).to_bytes(2, "big")
+    out[row_start] = count[0]
+    out[row_start + 1] = count[1]
+    field_start = (
+        row_start[:, None]
+        + 2
+        + np.concatenate([np.zeros((n, 1), dtype=np.int64), np.cumsum(widths, axis=1)[:, :-1]], axis=1)
+    )
+    for f, col in enumerate(columns):
+        source_start = np.concatenate([[0], np.cumsum(col.lengths)[:-1]]).astype(np.int64)
+        shift = np.repeat(field_start[:, f] - source_start, col.lengths)
+        out[shift + np.arange(col.data.size)] = col.data
+    return out.tobytes()
+
+
+def copy_binary(conn: Connection, table: str, names: Sequence[str], columns: Sequence[BinaryColumn]) -> int:
+    """COPY the rows of the aligned ``columns`` into ``table(names)``; returns the number of rows.
+
+    Table and column names are ours, never user input. Rows go in blocks of ``CHUNK_ROWS``.
+    """
+    if len(columns) != len(names):
+        raise ValueError(f"{len(names)} column names but {len(columns)} encoded columns")
+    n = len(columns[0]) if columns else 0
+    if any(len(c) != n for c in columns):
+        raise ValueError("encoded columns differ in length")
+    pg = driver_connection(conn)
+    sql = f"COPY {table} ({', '.join(names)}) FROM STDIN (FORMAT BINARY)"
+    with pg.cursor() as cur, cur.copy(sql) as cp:
+        cp.write(SIGNATURE)
+        for lo in range(0, n, CHUNK_ROWS):
+            hi = min(n, lo + CHUNK_ROWS)
+            cp.write(encode_tuples([c.rows(lo, hi) for c in columns]))
+        cp.write(TRAILER)
+    return n
