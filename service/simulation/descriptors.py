@@ -62,21 +62,50 @@ class SimModel:
 MODELS: dict[str, SimModel] = {
     m.name: m
     for m in (
-        SimModel("strong-vit", dim=256, noise=0.45, stable_fraction=0.6, cell_grid=3, global_weight=1.0,
-                 domain_shift=0.05, altitude_noise=0.1,
-                 description="simulated strong ViT-style model (MegaLoc-like): low noise, robust to change"),
-        SimModel("mid-cnn", dim=128, noise=0.8, stable_fraction=0.4, cell_grid=2, global_weight=0.7,
-                 domain_shift=0.1, altitude_noise=0.2,
-                 description="simulated mid-strength CNN (EigenPlaces-like)"),
-        SimModel("weak-netvlad", dim=64, noise=1.2, stable_fraction=0.2, cell_grid=2, global_weight=0.4,
-                 domain_shift=0.2, altitude_noise=0.3,
-                 description="simulated weak model (NetVLAD-like): noisy, sensitive to scene change"),
+        SimModel(
+            "strong-vit",
+            dim=256,
+            noise=0.45,
+            stable_fraction=0.6,
+            cell_grid=3,
+            global_weight=1.0,
+            domain_shift=0.05,
+            altitude_noise=0.1,
+            description="simulated strong ViT-style model (MegaLoc-like): low noise, robust to change",
+        ),
+        SimModel(
+            "mid-cnn",
+            dim=128,
+            noise=0.8,
+            stable_fraction=0.4,
+            cell_grid=2,
+            global_weight=0.7,
+            domain_shift=0.1,
+            altitude_noise=0.2,
+            description="simulated mid-strength CNN (EigenPlaces-like)",
+        ),
+        SimModel(
+            "weak-netvlad",
+            dim=64,
+            noise=1.2,
+            stable_fraction=0.2,
+            cell_grid=2,
+            global_weight=0.4,
+            domain_shift=0.2,
+            altitude_noise=0.3,
+            description="simulated weak model (NetVLAD-like): noisy, sensitive to scene change",
+        ),
     )
 }
 
 # Time scale (years) of the dynamic cover per site kind.
 CHANGE_TIMESCALE_YEARS: dict[str, float] = {
-    "coral": 1.2, "reef_plateau": 1.5, "flat": 2.0, "cliffs": 2.5, "boulders": 3.0, "plane": 2.0,
+    "coral": 1.2,
+    "reef_plateau": 1.5,
+    "flat": 2.0,
+    "cliffs": 2.5,
+    "boulders": 3.0,
+    "plane": 2.0,
 }
 
 
@@ -142,8 +171,15 @@ def appearance(site: SimulatedSite, spec: AppearanceSpec | None = None) -> Appea
         dynamic[k] = np.ascontiguousarray(contrast * cur, dtype=np.float32)
     sand = rng.standard_normal(spec.channels)
     sand *= spec.sand_norm / np.linalg.norm(sand)
-    app = Appearance(north0=float(lo[0]), east0=float(lo[1]), resolution_m=res, stable=stable,
-                     dynamic=dynamic, sand=sand.astype(np.float32), timescale_years=tau)
+    app = Appearance(
+        north0=float(lo[0]),
+        east0=float(lo[1]),
+        resolution_m=res,
+        stable=stable,
+        dynamic=dynamic,
+        sand=sand.astype(np.float32),
+        timescale_years=tau,
+    )
     site.cache["appearance"] = app
     return app
 
@@ -177,8 +213,9 @@ def _field(rng: np.random.Generator, shape: tuple[int, int], spec: AppearanceSpe
 # --------------------------------------------------------------------------------------------------
 
 
-def describe_visit(site: SimulatedSite, visit_index: int, model_name: str,
-                   footprints: FootprintBatch | None = None) -> np.ndarray:
+def describe_visit(
+    site: SimulatedSite, visit_index: int, model_name: str, footprints: FootprintBatch | None = None
+) -> np.ndarray:
     """Descriptors (N, D) float32, L2-normalised, for every view of ``site.visits[visit_index]``.
 
     ``footprints`` are the visit's footprints as the service computes them from the reported views
@@ -190,16 +227,29 @@ def describe_visit(site: SimulatedSite, visit_index: int, model_name: str,
     if footprints is None:
         footprints = compute_footprints(visit.views, site.camera, site.extrinsics, site.frame)
     if len(footprints.corners_lonlat) != len(visit.views):
-        raise ValueError(f"footprints has {len(footprints.corners_lonlat)} views, the visit {len(visit.views)}")
+        raise ValueError(
+            f"footprints has {len(footprints.corners_lonlat)} views, the visit {len(visit.views)}"
+        )
     lonlat = np.asarray(footprints.corners_lonlat, dtype=np.float64)
     north, east = site.frame.to_local(lonlat[..., 1].ravel(), lonlat[..., 0].ravel())
     corners = np.stack([north, east], axis=-1).reshape(-1, 4, 2) - visit.registration_offset_m[None, None, :2]
-    return describe_corners(site, corners, visit_index=visit_index, model_name=model_name,
-                            altitude=np.asarray(visit.views.altitude, dtype=np.float64))
+    return describe_corners(
+        site,
+        corners,
+        visit_index=visit_index,
+        model_name=model_name,
+        altitude=np.asarray(visit.views.altitude, dtype=np.float64),
+    )
 
 
-def describe_corners(site: SimulatedSite, corners_ne: np.ndarray, *, visit_index: int, model_name: str,
-                     altitude: np.ndarray | None = None) -> np.ndarray:
+def describe_corners(
+    site: SimulatedSite,
+    corners_ne: np.ndarray,
+    *,
+    visit_index: int,
+    model_name: str,
+    altitude: np.ndarray | None = None,
+) -> np.ndarray:
     """Descriptors for arbitrary true-seafloor footprints (N, 4, 2) north/east (TL, TR, BR, BL) as seen
     at the date of ``visit_index`` by ``model_name``; per-image noise is seeded by (site, visit, model)."""
     if model_name not in MODELS:
@@ -212,28 +262,44 @@ def describe_corners(site: SimulatedSite, corners_ne: np.ndarray, *, visit_index
     c = app.sand.shape[0]
     pooled_s = np.zeros((n, g * g, c + 1), dtype=np.float32)
     pooled_d = np.zeros((n, g * g, c), dtype=np.float32)
-    _pool_kernel(corners, app.stable, app.dynamic[visit_index], app.north0, app.east0, app.resolution_m,
-                 POINTS_PER_SIDE, g, pooled_s, pooled_d)
+    _pool_kernel(
+        corners,
+        app.stable,
+        app.dynamic[visit_index],
+        app.north0,
+        app.east0,
+        app.resolution_m,
+        POINTS_PER_SIDE,
+        g,
+        pooled_s,
+        pooled_d,
+    )
     s = model.stable_fraction
-    cells = (np.float32(np.sqrt(s)) * pooled_s[..., :c] + np.float32(np.sqrt(1.0 - s)) * pooled_d
-             + pooled_s[..., c:] * app.sand[None, None, :])
+    cells = (
+        np.float32(np.sqrt(s)) * pooled_s[..., :c]
+        + np.float32(np.sqrt(1.0 - s)) * pooled_d
+        + pooled_s[..., c:] * app.sand[None, None, :]
+    )
     whole = cells.mean(axis=1)
-    content = np.concatenate([np.float32(model.global_weight * g) * whole, cells.reshape(n, g * g * c)], axis=1)
+    content = np.concatenate(
+        [np.float32(model.global_weight * g) * whole, cells.reshape(n, g * g * c)], axis=1
+    )
 
     proj = _projection(model, content.shape[1])
     signal = content @ proj
     # Reference signal norm of a fully textured view (pooled cell entries have RMS ~0.8, the whole-image
     # mean is weighted by global_weight·g); noise and domain shift are set against it.
     ref = _POOLED_RMS * g * float(np.sqrt(c * (1.0 + model.global_weight**2)))
-    rng = np.random.default_rng([site.seed, zlib.crc32(site.name.encode()), visit_index,
-                                 zlib.crc32(model.name.encode()), 0xDE5C])
+    rng = np.random.default_rng(
+        [site.seed, zlib.crc32(site.name.encode()), visit_index, zlib.crc32(model.name.encode()), 0xDE5C]
+    )
     shift = rng.standard_normal(model.dim).astype(np.float32)
     shift *= model.domain_shift * ref / np.linalg.norm(shift)
     scale = np.ones(n) if altitude is None else 1.0 + model.altitude_noise * np.maximum(altitude - 2.0, 0.0)
     noise = rng.standard_normal((n, model.dim), dtype=np.float32)
     noise *= (model.noise * ref / np.sqrt(model.dim) * scale)[:, None].astype(np.float32)
     out = signal + shift[None, :] + noise
-    out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
+    out /= np.maximum(np.sqrt(np.einsum("ij,ij->i", out, out)), 1e-12)[:, None]
     return out.astype(np.float32)
 
 
@@ -252,9 +318,18 @@ def _projection(model: SimModel, in_dim: int) -> np.ndarray:
 
 
 @numba.njit(parallel=True, cache=True)
-def _pool_kernel(corners: np.ndarray, stable: np.ndarray, dynamic: np.ndarray, n0: float, e0: float,
-                 res: float, pts: int, g: int, out_s: np.ndarray,
-                 out_d: np.ndarray) -> None:  # pragma: no cover - compiled
+def _pool_kernel(
+    corners: np.ndarray,
+    stable: np.ndarray,
+    dynamic: np.ndarray,
+    n0: float,
+    e0: float,
+    res: float,
+    pts: int,
+    g: int,
+    out_s: np.ndarray,
+    out_d: np.ndarray,
+) -> None:  # pragma: no cover - compiled
     n = corners.shape[0]
     ny, nx, cs = stable.shape
     cd = dynamic.shape[2]
@@ -284,8 +359,16 @@ def _pool_kernel(corners: np.ndarray, stable: np.ndarray, dynamic: np.ndarray, n
                 q11 = ti * tj * w
                 cell = (a * g // pts) * g + (b * g // pts)
                 for ch in range(cs):
-                    out_s[k, cell, ch] += (q00 * stable[i0, j0, ch] + q01 * stable[i0, j0 + 1, ch]
-                                           + q10 * stable[i0 + 1, j0, ch] + q11 * stable[i0 + 1, j0 + 1, ch])
+                    out_s[k, cell, ch] += (
+                        q00 * stable[i0, j0, ch]
+                        + q01 * stable[i0, j0 + 1, ch]
+                        + q10 * stable[i0 + 1, j0, ch]
+                        + q11 * stable[i0 + 1, j0 + 1, ch]
+                    )
                 for ch in range(cd):
-                    out_d[k, cell, ch] += (q00 * dynamic[i0, j0, ch] + q01 * dynamic[i0, j0 + 1, ch]
-                                           + q10 * dynamic[i0 + 1, j0, ch] + q11 * dynamic[i0 + 1, j0 + 1, ch])
+                    out_d[k, cell, ch] += (
+                        q00 * dynamic[i0, j0, ch]
+                        + q01 * dynamic[i0, j0 + 1, ch]
+                        + q10 * dynamic[i0 + 1, j0, ch]
+                        + q11 * dynamic[i0 + 1, j0 + 1, ch]
+                    )

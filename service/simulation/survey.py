@@ -137,6 +137,7 @@ def simulate_site(
     lon0: float,
     name: str | None = None,
     altitudes: Sequence[float] | None = None,
+    grid_sides_m: Sequence[float | None] | None = None,
     base_depth_m: float | None = None,
     terrain: Terrain | None = None,
     terrain_params: dict[str, float] | None = None,
@@ -151,7 +152,9 @@ def simulate_site(
     ``years`` gives one calendar year per visit (default: a start year and 1–4-year revisits);
     ``views_per_visit`` one count for all visits or one per visit (default: 2,000–3,000 per visit
     for a 35 m site, scaled with the site area); ``altitudes`` per-visit target altitudes (default
-    2–3.5 m, most near 2 m). ``terrain`` replaces the generated seafloor (e.g.
+    2–3.5 m, most near 2 m); ``grid_sides_m`` per-visit lawnmower grid sides (default 0.72–0.85 of
+    the site size; the grids are also rotated and shifted, so the visits' union spans the site).
+    ``terrain`` replaces the generated seafloor (e.g.
     :meth:`Terrain.plane`); ``terrain_params`` override the kind's defaults. ``base_depth_m`` is the
     depth of the terrain's base level (default 20–40 m). Deterministic in all arguments.
     """
@@ -173,19 +176,36 @@ def simulate_site(
         years = list(start + np.concatenate([[0], np.cumsum(rng.choice([1, 1, 2, 2, 3, 4], n_visits - 1))]))
     counts = _per_visit(views_per_visit, n_visits, "views_per_visit")
     alts = _per_visit(altitudes, n_visits, "altitudes")
+    sides = _per_visit(grid_sides_m, n_visits, "grid_sides_m")
     base_depth = float(base_depth_m) if base_depth_m is not None else float(rng.uniform(20.0, 40.0))
-    half_extent = 0.72 * site_size_m + 8.0  # grid of side ≤ 0.85 L rotated (0.6 L) + centre offset + footprint
+    # Grid half-diagonal + centre offset + footprint and turn margin.
+    max_side = max([0.85 * site_size_m] + [x for x in (sides or []) if x is not None])
+    half_extent = max_side / math.sqrt(2.0) + 0.1 * site_size_m + 8.0
     if terrain is None:
-        terrain = make_terrain(kind, seed=seed, half_extent_m=half_extent, base_depth_m=base_depth,
-                               site_size_m=site_size_m, **(terrain_params or {}))
+        terrain = make_terrain(
+            kind,
+            seed=seed,
+            half_extent_m=half_extent,
+            base_depth_m=base_depth,
+            site_size_m=site_size_m,
+            **(terrain_params or {}),
+        )
     site_name = name or f"sim-{kind}-{seed}"
     season_month = int(rng.integers(1, 13))
     visits: list[SimulatedVisit] = []
     used_names: set[str] = set()
     for v in range(n_visits):
         vrng = np.random.default_rng([seed, kind_key, 0x5EAF1002, v + 1])
-        plan = _plan_visit(vrng, cam, site_size_m, years[v], season_month,
-                           counts[v] if counts is not None else None, alts[v] if alts is not None else None)
+        plan = _plan_visit(
+            vrng,
+            cam,
+            site_size_m,
+            years[v],
+            season_month,
+            counts[v] if counts else None,
+            alts[v] if alts else None,
+            sides[v] if sides else None,
+        )
         if v == 0:
             offset = np.zeros(3)
         else:
@@ -196,27 +216,47 @@ def simulate_site(
             visit_name += "b"
         used_names.add(visit_name)
         visits.append(_fly_visit(vrng, visit_name, plan, offset, terrain, frame, cam, ext, dyn))
-    return SimulatedSite(name=site_name, kind=kind, seed=seed, frame=frame, terrain=terrain, camera=cam,
-                         extrinsics=ext, visits=visits, site_size_m=site_size_m, description=description)
+    return SimulatedSite(
+        name=site_name,
+        kind=kind,
+        seed=seed,
+        frame=frame,
+        terrain=terrain,
+        camera=cam,
+        extrinsics=ext,
+        visits=visits,
+        site_size_m=site_size_m,
+        description=description,
+    )
 
 
-def _per_visit(value: float | Sequence[float] | None, n: int, label: str) -> list[float] | None:
+def _per_visit(value: float | Sequence[float | None] | None, n: int, label: str) -> list[float | None] | None:
     if value is None:
         return None
     if isinstance(value, int | float):
-        return [value] * n
+        return [float(value)] * n
     values = list(value)
     if len(values) != n:
         raise ValueError(f"{label}: expected {n} values (one per visit), got {len(values)}")
     return values
 
 
-def _plan_visit(rng: np.random.Generator, cam: Camera, site_size: float, year: int, season_month: int,
-                n_views: float | None, altitude: float | None) -> SurveyPlan:
+def _plan_visit(
+    rng: np.random.Generator,
+    cam: Camera,
+    site_size: float,
+    year: int,
+    season_month: int,
+    n_views: float | None,
+    altitude: float | None,
+    side_m: float | None,
+) -> SurveyPlan:
     alt = float(altitude) if altitude is not None else float(rng.triangular(2.0, 2.1, 3.5))
     width_at_alt = 2 * alt * (cam.width - cam.cx) / cam.fx  # across-track footprint width on flat ground
     spacing = float(rng.uniform(0.35, 0.55) * width_at_alt)
     side = float(site_size * rng.uniform(0.72, 0.85))
+    if side_m is not None:
+        side = float(side_m)
     r, a = 0.1 * site_size * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
     centre = (r * math.cos(a), r * math.sin(a))
     if n_views is None:
@@ -224,11 +264,26 @@ def _plan_visit(rng: np.random.Generator, cam: Camera, site_size: float, year: i
     speed = float(rng.uniform(0.4, 0.6))
     month = int((season_month - 1 + rng.integers(-1, 2)) % 12) + 1
     day = int(rng.integers(1, 29))
-    start = dt.datetime(year, month, day, int(rng.integers(0, 24)), int(rng.integers(0, 60)),
-                        int(rng.integers(0, 60)), tzinfo=dt.UTC)
-    plan = SurveyPlan(altitude_target_m=alt, line_spacing_m=spacing, line_heading_deg=float(rng.uniform(0, 180)),
-                      speed_mps=speed, grid_side_m=side, grid_centre_ne=centre, n_views=max(1, round(n_views)),
-                      image_interval_s=0.0, start=start)
+    start = dt.datetime(
+        year,
+        month,
+        day,
+        int(rng.integers(0, 24)),
+        int(rng.integers(0, 60)),
+        int(rng.integers(0, 60)),
+        tzinfo=dt.UTC,
+    )
+    plan = SurveyPlan(
+        altitude_target_m=alt,
+        line_spacing_m=spacing,
+        line_heading_deg=float(rng.uniform(0, 180)),
+        speed_mps=speed,
+        grid_side_m=side,
+        grid_centre_ne=centre,
+        n_views=max(1, round(n_views)),
+        image_interval_s=0.0,
+        start=start,
+    )
     length = _track_length(plan)
     return replace(plan, image_interval_s=length / speed / plan.n_views)
 
@@ -255,13 +310,22 @@ def _track_length(plan: SurveyPlan) -> float:
 
 def _smooth_noise(rng: np.random.Generator, n: int, corr_samples: float) -> np.ndarray:
     x = ndimage.gaussian_filter1d(rng.standard_normal(n + 8 * int(corr_samples) + 8), max(corr_samples, 0.5))
-    x = x[4 * int(corr_samples) + 4:][:n]
+    x = x[4 * int(corr_samples) + 4 :][:n]
     s = x.std()
     return (x - x.mean()) / (s if s > 0 else 1.0)
 
 
-def _fly_visit(rng: np.random.Generator, name: str, plan: SurveyPlan, offset: np.ndarray, terrain: Terrain,
-               frame: LocalFrame, cam: Camera, ext: Extrinsics, dyn: SurveyDynamics) -> SimulatedVisit:
+def _fly_visit(
+    rng: np.random.Generator,
+    name: str,
+    plan: SurveyPlan,
+    offset: np.ndarray,
+    terrain: Terrain,
+    frame: LocalFrame,
+    cam: Camera,
+    ext: Extrinsics,
+    dyn: SurveyDynamics,
+) -> SimulatedVisit:
     # Horizontal path at constant speed, corners rounded, with cross-track wander.
     wp = _waypoints(plan)
     seg = np.linalg.norm(np.diff(wp, axis=0), axis=1)
@@ -287,8 +351,15 @@ def _fly_visit(rng: np.random.Generator, name: str, plan: SurveyPlan, offset: np
     look = max(1, round(dyn.lookahead_s / dyn.dt_s))
     padded = np.concatenate([required, np.full(look - 1, required[-1])])
     ahead = np.lib.stride_tricks.sliding_window_view(padded, look).min(axis=1)
-    depth, rate = _follow_terrain(ahead, seafloor, dyn.dt_s, dyn.altitude_time_constant_s,
-                                  dyn.max_climb_mps, dyn.max_descent_mps, dyn.min_altitude_m)
+    depth, rate = _follow_terrain(
+        ahead,
+        seafloor,
+        dyn.dt_s,
+        dyn.altitude_time_constant_s,
+        dyn.max_climb_mps,
+        dyn.max_descent_mps,
+        dyn.min_altitude_m,
+    )
 
     t = np.arange(len(s)) * dyn.dt_s
     corr = 3.0 / dyn.dt_s
@@ -319,12 +390,27 @@ def _fly_visit(rng: np.random.Generator, name: str, plan: SurveyPlan, offset: np
     lat, lon = frame.to_wgs84(reported[:, 0], reported[:, 1])
     t0 = plan.start.timestamp()
     stamps = t0 + ti
-    views = ViewTable(image=_image_names(stamps), lat=lat, lon=lon, depth=reported[:, 2], roll=v_roll,
-                      pitch=v_pitch, heading=v_heading, altitude=altitude, timestamp=stamps,
-                      corner_ranges=ranges)
-    return SimulatedVisit(name=name, date=f"{plan.start:%Y-%m-%d}", views=views,
-                          registration_offset_m=np.asarray(offset, dtype=np.float64),
-                          altitude_target=plan.altitude_target_m, plan=plan, true_vehicle_local=vehicle)
+    views = ViewTable(
+        image=_image_names(stamps),
+        lat=lat,
+        lon=lon,
+        depth=reported[:, 2],
+        roll=v_roll,
+        pitch=v_pitch,
+        heading=v_heading,
+        altitude=altitude,
+        timestamp=stamps,
+        corner_ranges=ranges,
+    )
+    return SimulatedVisit(
+        name=name,
+        date=f"{plan.start:%Y-%m-%d}",
+        views=views,
+        registration_offset_m=np.asarray(offset, dtype=np.float64),
+        altitude_target=plan.altitude_target_m,
+        plan=plan,
+        true_vehicle_local=vehicle,
+    )
 
 
 def _image_names(stamps: np.ndarray) -> list[str]:
@@ -339,8 +425,15 @@ def _image_names(stamps: np.ndarray) -> list[str]:
 
 
 @numba.njit(cache=True)
-def _follow_terrain(ahead: np.ndarray, seafloor: np.ndarray, dt_s: float, tau: float, climb: float,
-                    descent: float, min_alt: float) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+def _follow_terrain(
+    ahead: np.ndarray,
+    seafloor: np.ndarray,
+    dt_s: float,
+    tau: float,
+    climb: float,
+    descent: float,
+    min_alt: float,
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
     n = ahead.shape[0]
     depth = np.empty(n)
     rate = np.empty(n)
@@ -374,26 +467,75 @@ class PaperSiteSpec:
     views: tuple[int, ...]  # per-visit view counts of the paper's table
     altitudes: tuple[float, ...]  # per-visit target altitudes (near the paper's average altitudes)
     terrain_params: tuple[tuple[str, float], ...] = ()
+    grid_sides: tuple[float | None, ...] | None = None  # fraction of the site size; None = random
     description: str = ""
 
 
 PAPER_SITES: tuple[PaperSiteSpec, ...] = (
-    PaperSiteSpec("site1-coral", "QDCH0FTQ", -28.813276, 113.946590, "coral", 19.5,
-                  (2010, 2011, 2012, 2013), (2323, 2255, 2184, 2134), (2.0, 2.0, 1.95, 1.95),
-                  description="Dense coral reef, 17-20 m"),
-    PaperSiteSpec("site2-reef-plateau", "QDCHDMY1", -28.708391, 114.013538, "reef_plateau", 35.0,
-                  (2011, 2012, 2013, 2017), (2317, 2225, 2164, 3467), (2.1, 2.0, 1.9, 2.3),
-                  description="Dense coral reef raised above soft sediment, 27-35 m"),
-    PaperSiteSpec("site3-rock-reef", "R23685BC", -43.133440, 148.009014, "flat", 42.5,
-                  (2010, 2012, 2014), (2728, 2597, 2246), (2.14, 2.01, 2.24),
-                  (("rock_fraction", 0.35), ("relief_m", 0.28)),
-                  description="Flat-ish rock reef with corals and sponges on sand, 40-43 m"),
-    PaperSiteSpec("site4-boulders", "R29MRD5H", -41.252890, 148.341694, "boulders", 33.0,
-                  (2009, 2011, 2013), (6280, 2267, 2134), (3.2, 2.4, 2.2), (("slope_deg", 8.0),),
-                  description="Boulder reef, 25-36 m"),
-    PaperSiteSpec("site5-cliffs", "R7JJSKXQ", -27.132368, 153.478146, "cliffs", 21.0,
-                  (2010, 2012, 2013), (2701, 3687, 3313), (2.1, 2.05, 2.25), (("n_steps", 1.0),),
-                  description="Rock reef with corals, sponges and 2-3 m cliffs, 18-21 m"),
+    PaperSiteSpec(
+        "site1-coral",
+        "QDCH0FTQ",
+        -28.813276,
+        113.946590,
+        "coral",
+        19.5,
+        (2010, 2011, 2012, 2013),
+        (2323, 2255, 2184, 2134),
+        (2.0, 2.0, 1.95, 1.95),
+        description="Dense coral reef, 17-20 m",
+    ),
+    PaperSiteSpec(
+        "site2-reef-plateau",
+        "QDCHDMY1",
+        -28.708391,
+        114.013538,
+        "reef_plateau",
+        35.0,
+        (2011, 2012, 2013, 2017),
+        (2317, 2225, 2164, 3467),
+        (1.95, 1.85, 1.8, 2.15),
+        description="Dense coral reef raised above soft sediment, 27-35 m",
+    ),
+    PaperSiteSpec(
+        "site3-rock-reef",
+        "R23685BC",
+        -43.133440,
+        148.009014,
+        "flat",
+        42.5,
+        (2010, 2012, 2014),
+        (2728, 2597, 2246),
+        (2.14, 2.01, 2.24),
+        (("rock_fraction", 0.35), ("relief_m", 0.28)),
+        description="Flat-ish rock reef with corals and sponges on sand, 40-43 m",
+    ),
+    PaperSiteSpec(
+        "site4-boulders",
+        "R29MRD5H",
+        -41.252890,
+        148.341694,
+        "boulders",
+        33.0,
+        (2009, 2011, 2013),
+        (6280, 2267, 2134),
+        (3.0, 2.3, 2.1),
+        (("slope_deg", 8.0),),
+        grid_sides=(1.0, None, None),
+        description="Boulder reef, 25-36 m",
+    ),
+    PaperSiteSpec(
+        "site5-cliffs",
+        "R7JJSKXQ",
+        -27.132368,
+        153.478146,
+        "cliffs",
+        21.0,
+        (2010, 2012, 2013),
+        (2701, 3687, 3313),
+        (2.1, 2.05, 2.25),
+        (("n_steps", 1.0),),
+        description="Rock reef with corals, sponges and 2-3 m cliffs, 18-21 m",
+    ),
 )
 
 
@@ -408,10 +550,23 @@ def paper_scale(seed: int = 0, *, views_scale: float = 1.0, site_size_m: float =
     for i, spec in enumerate(PAPER_SITES):
         params = dict(spec.terrain_params)
         assert set(params) <= set(KIND_DEFAULTS[spec.kind])
-        sites.append(simulate_site(
-            spec.kind, seed=seed * 1000 + i + 1, years=spec.years, site_size_m=site_size_m,
-            views_per_visit=[max(1, round(v * views_scale)) for v in spec.views], lat0=spec.lat, lon0=spec.lon,
-            name=spec.name, altitudes=spec.altitudes, base_depth_m=spec.base_depth_m, terrain_params=params,
-            description=f"{spec.description} (simulated after the paper's {spec.geohash})",
-        ))
+        sites.append(
+            simulate_site(
+                spec.kind,
+                seed=seed * 1000 + i + 1,
+                years=spec.years,
+                site_size_m=site_size_m,
+                views_per_visit=[max(1, round(v * views_scale)) for v in spec.views],
+                lat0=spec.lat,
+                lon0=spec.lon,
+                name=spec.name,
+                altitudes=spec.altitudes,
+                base_depth_m=spec.base_depth_m,
+                terrain_params=params,
+                grid_sides_m=None
+                if spec.grid_sides is None
+                else [None if f is None else f * site_size_m for f in spec.grid_sides],
+                description=f"{spec.description} (simulated after the paper's {spec.geohash})",
+            )
+        )
     return sites

@@ -163,8 +163,9 @@ def bilinear(
 # Random fields
 
 
-def smooth_field(shape: tuple[int, int], resolution_m: float, length_scale_m: float,
-                 rng: np.random.Generator) -> np.ndarray:
+def smooth_field(
+    shape: tuple[int, int], resolution_m: float, length_scale_m: float, rng: np.random.Generator
+) -> np.ndarray:
     """Unit-variance Gaussian random field: white noise smoothed by a Gaussian of std ``length_scale_m``.
 
     FFT filtering on a periodic grid of FFT-friendly size (cropped), computed on a coarser grid and
@@ -442,8 +443,15 @@ _BUILDERS = {
 # Ray casting
 
 
-def cast_ranges(terrain: Terrain, rays_c: np.ndarray, r_lc: np.ndarray, origin_l: np.ndarray, *,
-                step_m: float | None = None, max_range_m: float = 60.0) -> np.ndarray:
+def cast_ranges(
+    terrain: Terrain,
+    rays_c: np.ndarray,
+    r_lc: np.ndarray,
+    origin_l: np.ndarray,
+    *,
+    step_m: float | None = None,
+    max_range_m: float = 60.0,
+) -> np.ndarray:
     """Range along the optical axis (seed z_j) at which each camera ray first meets the seafloor.
 
     ``rays_c`` (P, 3) are K^-1 [u, v, 1] (camera z = 1), ``r_lc`` (N, 3, 3) camera-to-local rotations,
@@ -459,14 +467,26 @@ def cast_ranges(terrain: Terrain, rays_c: np.ndarray, r_lc: np.ndarray, origin_l
     step = terrain.resolution_m if step_m is None else float(step_m)
     top_down = terrain.base_depth_m - terrain.max_height
     out = np.empty(dirs.shape[:2])
-    _cast_kernel(origin, dirs, terrain.heights, terrain.north0, terrain.east0, terrain.resolution_m,
-                 terrain.base_depth_m, top_down, step, max_range_m, out)
+    _cast_kernel(
+        origin,
+        dirs,
+        terrain.heights,
+        terrain.north0,
+        terrain.east0,
+        terrain.resolution_m,
+        terrain.base_depth_m,
+        top_down,
+        step,
+        max_range_m,
+        out,
+    )
     return out
 
 
 @numba.njit(cache=True, inline="always")
-def _depth_nb(heights: np.ndarray, n0: float, e0: float, res: float, base: float, north: float,
-              east: float) -> float:
+def _depth_nb(
+    heights: np.ndarray, n0: float, e0: float, res: float, base: float, north: float, east: float
+) -> float:
     ny, nx = heights.shape
     fi = min(max((north - n0) / res, 0.0), ny - 1.0)
     fj = min(max((east - e0) / res, 0.0), nx - 1.0)
@@ -475,14 +495,25 @@ def _depth_nb(heights: np.ndarray, n0: float, e0: float, res: float, base: float
     ti = fi - i0
     tj = fj - j0
     h = (1 - ti) * ((1 - tj) * heights[i0, j0] + tj * heights[i0, j0 + 1]) + ti * (
-        (1 - tj) * heights[i0 + 1, j0] + tj * heights[i0 + 1, j0 + 1])
+        (1 - tj) * heights[i0 + 1, j0] + tj * heights[i0 + 1, j0 + 1]
+    )
     return base - h
 
 
 @numba.njit(parallel=True, cache=True)
-def _cast_kernel(origin: np.ndarray, dirs: np.ndarray, heights: np.ndarray, n0: float, e0: float,
-                 res: float, base: float, top_down: float, step: float, max_range: float,
-                 out: np.ndarray) -> None:  # pragma: no cover - compiled
+def _cast_kernel(
+    origin: np.ndarray,
+    dirs: np.ndarray,
+    heights: np.ndarray,
+    n0: float,
+    e0: float,
+    res: float,
+    base: float,
+    top_down: float,
+    step: float,
+    max_range: float,
+    out: np.ndarray,
+) -> None:  # pragma: no cover - compiled
     n_views, n_rays = dirs.shape[0], dirs.shape[1]
     for i in numba.prange(n_views):
         on, oe, od = origin[i, 0], origin[i, 1], origin[i, 2]
