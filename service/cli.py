@@ -43,6 +43,7 @@ def serve(
     host: Annotated[str, typer.Option(help="bind address")] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="TCP port")] = 8000,
     worker: Annotated[bool, typer.Option("--worker/--no-worker", help="run an in-process worker")] = True,
+    concurrency: Annotated[int, typer.Option(help="jobs the in-process worker runs at once")] = 1,
     verbose: bool = False,
 ) -> None:
     """Run the REST API (and, unless --no-worker, an in-process worker)."""
@@ -56,7 +57,7 @@ def serve(
     url = database_url()
     run_migrations(url)
     console.print(f"benthic-vpr API on http://{host}:{port}  (docs: /docs, database: {url})")
-    uvicorn.run(create_app(run_worker=worker, database_url=url), host=host, port=port, log_level="warning")
+    uvicorn.run(create_app(run_worker=worker, database_url=url, worker_concurrency=concurrency), host=host, port=port, log_level="warning")
 
 
 @app.command()
@@ -145,6 +146,12 @@ descriptors_app.command("upload")(client_cli.upload_descriptors)
 app.add_typer(descriptors_app, name="descriptors")
 app.command("recall")(client_cli.recall)
 app.command("benchmark")(client_cli.benchmark)
+
+from service.color_correct_cli import color_correct  # noqa: E402
+from service.ingest_cli import ingest_app  # noqa: E402
+
+app.add_typer(ingest_app, name="ingest")
+app.command("color-correct")(color_correct)
 
 
 def main() -> None:

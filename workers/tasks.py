@@ -34,6 +34,13 @@ def _process_visit(engine: Any, params: dict[str, Any], progress: Any) -> dict[s
     return process_visit(engine, int(params["visit_id"]), progress)
 
 
+@pipeline("range_fusion")
+def _range_fusion(engine: Any, params: dict[str, Any], progress: Any) -> dict[str, Any]:
+    from service.range_fusion_job import run_range_fusion
+
+    return run_range_fusion(engine, params, progress)
+
+
 def run_job(job_id: int) -> str:
     """Run our job ``job_id`` to completion; safe to call again after a crash (idempotent steps)."""
     engine = get_engine()

@@ -10,12 +10,12 @@ from collections.abc import AsyncIterator
 from fastapi import FastAPI
 
 from service.api.errors import install_error_handlers
-from service.api.routes import evaluation, jobs, links, sites, thresholds, visits
+from service.api.routes import evaluation, jobs, links, range_data, sites, thresholds, visits
 
 log = logging.getLogger("benthic.api")
 
 
-def create_app(*, run_worker: bool = False, database_url: str | None = None) -> FastAPI:
+def create_app(*, run_worker: bool = False, database_url: str | None = None, worker_concurrency: int = 1) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         from service.db.engine import database_url as resolve_url
@@ -30,7 +30,7 @@ def create_app(*, run_worker: bool = False, database_url: str | None = None) -> 
         async with jobs_app.open_async():
             worker = None
             if run_worker:
-                worker = asyncio.create_task(worker_loop(jobs_app, install_signal_handlers=False))
+                worker = asyncio.create_task(worker_loop(jobs_app, concurrency=worker_concurrency, install_signal_handlers=False))
             try:
                 yield
             finally:
@@ -46,7 +46,7 @@ def create_app(*, run_worker: bool = False, database_url: str | None = None) -> 
         lifespan=lifespan,
     )
     install_error_handlers(app)
-    for module in (sites, visits, jobs, links, evaluation, thresholds):
+    for module in (sites, visits, jobs, links, evaluation, thresholds, range_data):
         app.include_router(module.router)
 
     @app.get("/healthz", tags=["meta"])

@@ -1,0 +1,81 @@
+"""Request and response bodies of range maps and range fusion."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from service.geometry.range_fusion import DEFAULT_HUBER_DELTA, DEFAULT_SAMPLE_FRACTION, DEFAULT_VALID_RANGE
+
+
+class UnusableView(BaseModel):
+    image: str
+    file: str
+    corners: list[bool] = Field(description="usable flags of the TL, TR, BR, BL corner patches")
+    valid_fraction: list[float] = Field(description="share of valid pixels in each corner patch")
+    footprint: str = Field(description="what the footprint uses instead")
+
+
+class RangeMapsAccepted(BaseModel):
+    """kind=range: corner ranges stored, footprints and links recomputed by the job."""
+
+    job_id: int
+    visit_id: int
+    status: str
+    maps: int
+    updated: int
+    unchanged: int
+    unusable: list[UnusableView]
+
+
+class RangeMapsStored(BaseModel):
+    """kind=stereo|mono: maps stored for the range fusion job."""
+
+    visit_id: int
+    kind: str
+    stored: int
+
+
+class RangeMapsSummary(BaseModel):
+    visit_id: int
+    views: int
+    stereo: int
+    mono: int
+    fused: int
+    stereo_and_mono: int
+    views_with_corner_ranges: int
+
+
+class FusionIn(BaseModel):
+    """Parameters of the range fusion (seed, "Range Map Fusion"); all optional."""
+
+    model_config = ConfigDict(extra="forbid")
+    valid_range: Annotated[
+        list[Annotated[float, Field(ge=0, allow_inf_nan=False)]], Field(min_length=2, max_length=2)
+    ] = Field(
+        default=list(DEFAULT_VALID_RANGE),
+        description="stereo ranges outside [low, high] metres are masked",
+    )
+    sample_fraction: Annotated[float, Field(gt=0, le=1)] = Field(
+        default=DEFAULT_SAMPLE_FRACTION, description="share of the valid pixels sampled for the fit"
+    )
+    seed: Annotated[int, Field(ge=0)] = Field(default=0, description="random seed of the sample")
+    huber_delta: Annotated[float, Field(gt=0, allow_inf_nan=False)] = Field(
+        default=DEFAULT_HUBER_DELTA, description="Huber loss threshold (m)"
+    )
+
+    @field_validator("valid_range")
+    @classmethod
+    def _ordered(cls, v: list[float]) -> list[float]:
+        if not v[0] < v[1]:
+            raise ValueError("valid_range must be [low, high] with low < high")
+        return v
+
+
+class FusionAccepted(BaseModel):
+    job_id: int
+    visit_id: int
+    status: str = "queued"
+    views_with_both_maps: int
+    params: FusionIn

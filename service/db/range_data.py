@@ -1,0 +1,79 @@
+"""Views' corner ranges from range data: name lookups and one-statement bulk updates."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from sqlalchemy import Connection, text
+
+
+@dataclass
+class ViewNames:
+    """Id, image name and altitude (NaN when unknown) of every view of a visit, ordered by id."""
+
+    ids: np.ndarray
+    images: list[str]
+    altitude: np.ndarray
+
+    def by_id(self) -> dict[int, int]:
+        return {int(v): i for i, v in enumerate(self.ids)}
+
+
+def view_names(conn: Connection, visit_id: int) -> ViewNames:
+    rows = conn.execute(
+        text("SELECT id, image, altitude FROM views WHERE visit_id = :v ORDER BY id"), {"v": visit_id}
+    ).all()
+    return ViewNames(
+        np.array([r.id for r in rows], dtype=np.int64),
+        [r.image for r in rows],
+        np.array([r.altitude for r in rows], dtype=np.float64).reshape(-1),  # None → NaN
+    )
+
+
+def set_corner_ranges(
+    conn: Connection, site_id: int, visit_id: int, view_ids: np.ndarray, ranges: np.ndarray
+) -> int:
+    """Store (N, 4) corner ranges (TL, TR, BR, BL; NaN → NULL element, all NaN → NULL) for the views.
+
+    Returns how many views changed. Caller holds the transaction.
+    """
+    ranges = np.asarray(ranges, dtype=np.float64).reshape(-1, 4)
+    cols = [[float(v) if np.isfinite(v) else None for v in ranges[:, k]] for k in range(4)]
+    result = conn.execute(
+        text(
+            "UPDATE views v SET corner_ranges = u.ranges FROM ("
+            "  SELECT id, CASE WHEN num_nonnulls(tl, tr, br, bl) = 0 THEN NULL "
+            "  ELSE ARRAY[tl, tr, br, bl]::float8[] END AS ranges "
+            "  FROM unnest(CAST(:ids AS bigint[]), CAST(:tl AS float8[]), CAST(:tr AS float8[]), "
+            "  CAST(:br AS float8[]), CAST(:bl AS float8[])) AS x(id, tl, tr, br, bl)"
+            ") u WHERE v.site_id = :s AND v.visit_id = :v AND v.id = u.id "
+            "AND v.corner_ranges IS DISTINCT FROM u.ranges"
+        ),
+        {
+            "ids": [int(i) for i in view_ids],
+            "tl": cols[0],
+            "tr": cols[1],
+            "br": cols[2],
+            "bl": cols[3],
+            "s": site_id,
+            "v": visit_id,
+        },
+    )
+    return int(result.rowcount)
+
+
+def ground_truth_is_current(conn: Connection, visit_id: int) -> bool:
+    """True when every view of the visit has a footprint and no job of the visit is queued or running."""
+    missing = conn.execute(
+        text(
+            "SELECT count(*) FROM views v LEFT JOIN footprints f ON f.site_id = v.site_id AND f.view_id = v.id "
+            "WHERE v.visit_id = :v AND f.view_id IS NULL"
+        ),
+        {"v": visit_id},
+    ).scalar_one()
+    pending = conn.execute(
+        text("SELECT count(*) FROM jobs WHERE visit_id = :v AND status IN ('queued', 'running')"),
+        {"v": visit_id},
+    ).scalar_one()
+    return not missing and not pending
