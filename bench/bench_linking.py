@@ -27,7 +27,7 @@ from sqlalchemy import text
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.common import Row, engine, fresh_database, machine, print_rows
-from service.db.copy import copy_fixed_width
+from service.db.copy_binary import copy_fixed_width
 from service.db.footprints import load_footprints, replace_footprints
 from service.db.links import compute_pair_links, ordered
 from service.db.sites import ensure_site_frame

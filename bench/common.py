@@ -77,3 +77,52 @@ def print_rows(title: str, rows: list[Row], reference: str) -> None:
     print(f"{'':{width}}  {'seconds':>9}  {'× ' + reference:>14}  note")
     for r in rows:
         print(f"{r.name:{width}}  {r.seconds:9.3f}  {r.seconds / ref:14.2f}  {r.note}")
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextmanager
+def api_server(
+    url: str, data_dir: str, *args: str, log_path: str = "/tmp/benthic-bench-server.log"
+) -> Iterator[str]:
+    """``benthic serve`` as a separate process on a free port; yields its base URL."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import httpx
+
+    port = free_port()
+    env = {**os.environ, "BENTHIC_DATABASE_URL": url, "BENTHIC_DATA_DIR": data_dir}
+    base = f"http://127.0.0.1:{port}"
+    with Path(log_path).open("wb") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "serve", "--port", str(port), *args],
+            cwd=Path(__file__).resolve().parent.parent,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            deadline = time.monotonic() + 90
+            while True:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"server did not start; see {log_path}")
+                try:
+                    if httpx.get(base + "/healthz", timeout=1).status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    time.sleep(0.2)
+            yield base
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.kill()

@@ -57,7 +57,12 @@ def serve(
     url = database_url()
     run_migrations(url)
     console.print(f"benthic-vpr API on http://{host}:{port}  (docs: /docs, database: {url})")
-    uvicorn.run(create_app(run_worker=worker, database_url=url, worker_concurrency=concurrency), host=host, port=port, log_level="warning")
+    uvicorn.run(
+        create_app(run_worker=worker, database_url=url, worker_concurrency=concurrency),
+        host=host,
+        port=port,
+        log_level="warning",
+    )
 
 
 @app.command()

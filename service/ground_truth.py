@@ -16,6 +16,7 @@ from sqlalchemy import Engine
 
 from service.db import footprints as footprint_store
 from service.db import links as link_store
+from service.db.coverage import replace_coverage
 from service.db.sites import get_visit, site_frame, site_visits
 from service.db.views import load_views
 from service.geometry.footprints import footprints_for_views
@@ -36,6 +37,7 @@ def process_visit(engine: Engine, visit_id: int, progress: Progress) -> dict[str
         progress(0.05, f"computing {len(stored.ids)} footprints")
         batch = footprints_for_views(stored.table, visit.camera, visit.extrinsics, frame)
         footprint_store.replace_footprints(conn, visit.site_id, visit_id, stored.ids, batch)
+        replace_coverage(conn, visit.site_id, visit_id, batch.corners_local[..., [1, 0]], frame)
         others = [v for v, _, _ in site_visits(conn, visit.site_id) if v != visit_id]
     progress(0.3, f"stored {len(stored.ids)} footprints; linking against {len(others)} visits")
     if settings.test_pause_after_footprints_s:

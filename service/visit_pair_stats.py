@@ -37,11 +37,6 @@ class VisitPairStats:
         return asdict(self)
 
 
-def _mean(x: np.ndarray) -> float | None:
-    x = x[np.isfinite(x)]
-    return float(x.mean()) if len(x) else None
-
-
 def coverage(corners_ne: np.ndarray) -> shapely.Geometry:
     """Union of footprints given as (N, 4, 2) metric corners."""
     if len(corners_ne) == 0:
@@ -49,37 +44,49 @@ def coverage(corners_ne: np.ndarray) -> shapely.Geometry:
     return shapely.union_all(shapely.make_valid(shapely.polygons(corners_ne)))
 
 
+@dataclass
+class VisitSummary:
+    """Per-visit aggregates the statistics need (from the views and footprints of one visit)."""
+
+    views: int
+    avg_altitude_m: float | None
+    width_sum_m: float
+    widths: int  # footprints with a width
+
+    @property
+    def avg_width_m(self) -> float | None:
+        return self.width_sum_m / self.widths if self.widths else None
+
+
 def visit_pair_stats(
-    query_corners_ne: np.ndarray,
-    db_corners_ne: np.ndarray,
-    query_altitude: np.ndarray,
-    db_altitude: np.ndarray,
-    query_width: np.ndarray,
-    db_width: np.ndarray,
+    query: VisitSummary,
+    db: VisitSummary,
+    query_coverage: shapely.Geometry,
+    db_coverage: shapely.Geometry,
     link_query_index: np.ndarray,
     link_distance_m: np.ndarray,
     min_iou: float,
 ) -> VisitPairStats:
-    cq, cd = coverage(query_corners_ne), coverage(db_corners_ne)
-    q_area = float(cq.area)
-    overlap = float(shapely.intersection(cq, cd).area) / q_area if q_area > 0 else None
+    """Coverages are metric (site frame); links are the pair's links above ``min_iou``."""
+    q_area = float(query_coverage.area)
+    overlap = float(shapely.intersection(query_coverage, db_coverage).area) / q_area if q_area > 0 else None
     valid = len(np.unique(link_query_index))
     n_links = len(link_query_index)
-    widths = np.concatenate([query_width, db_width])
+    n_widths = query.widths + db.widths
     return VisitPairStats(
-        db_views=len(db_corners_ne),
-        query_views=len(query_corners_ne),
-        avg_db_altitude_m=_mean(db_altitude),
-        avg_query_altitude_m=_mean(query_altitude),
+        db_views=db.views,
+        query_views=query.views,
+        avg_db_altitude_m=db.avg_altitude_m,
+        avg_query_altitude_m=query.avg_altitude_m,
         query_coverage_overlap=overlap,
         query_coverage_m2=q_area,
-        db_coverage_m2=float(cd.area),
+        db_coverage_m2=float(db_coverage.area),
         links=n_links,
         valid_queries=valid,
         alq=n_links / valid if valid else None,
-        avg_footprint_width_m=_mean(widths),
-        avg_query_footprint_width_m=_mean(query_width),
-        avg_db_footprint_width_m=_mean(db_width),
+        avg_footprint_width_m=(query.width_sum_m + db.width_sum_m) / n_widths if n_widths else None,
+        avg_query_footprint_width_m=query.avg_width_m,
+        avg_db_footprint_width_m=db.avg_width_m,
         location_distance_p95_m=float(np.percentile(link_distance_m, 95)) if n_links else None,
         min_iou=min_iou,
     )

@@ -300,3 +300,17 @@ def test_job_reports_progress_and_result(client: httpx.Client, survey: dict) -> 
     done = [j for j in jobs if j["status"] == "succeeded" and j["result"] and "pairs" in j["result"]]
     assert done and all(j["progress"] == 1.0 for j in done)
     assert any(p["links"] > 0 for j in done for p in j["result"]["pairs"])
+
+
+def test_visit_coverage_is_the_union_of_footprints(client: httpx.Client, survey: dict) -> None:
+    vid = survey["visits"][0]
+    feat = client.get(f"/v1/visits/{vid}/coverage").json()
+    assert feat["geometry"]["type"] == "MultiPolygon"
+    union = shapely.union_all(list(footprints(client, vid).values()))
+    cov = shapely.geometry.shape(feat["geometry"])
+    assert cov.symmetric_difference(union).area < 1e-6 * union.area  # unioned in metres, then to WGS84
+    m2 = sum(
+        f["properties"]["area_m2"] for f in client.get(f"/v1/visits/{vid}/footprints").json()["features"]
+    )
+    assert 0.3 * m2 < feat["properties"]["area_m2"] < m2  # overlapping footprints: union < sum
+    assert client.get("/v1/visits/999999/coverage").status_code == 404

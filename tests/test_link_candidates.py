@@ -7,7 +7,7 @@ import pytest
 import shapely
 from sqlalchemy import create_engine, text
 
-from service.db.copy import copy_fixed_width
+from service.db.copy_binary import copy_fixed_width
 from service.db.footprints import load_footprints, replace_footprints
 from service.db.links import candidate_pairs_gist, candidate_pairs_memory, compute_pair_links, load_links
 from service.db.sites import ensure_site_frame

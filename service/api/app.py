@@ -15,7 +15,9 @@ from service.api.routes import evaluation, jobs, links, range_data, sites, thres
 log = logging.getLogger("benthic.api")
 
 
-def create_app(*, run_worker: bool = False, database_url: str | None = None, worker_concurrency: int = 1) -> FastAPI:
+def create_app(
+    *, run_worker: bool = False, database_url: str | None = None, worker_concurrency: int = 1
+) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         from service.db.engine import database_url as resolve_url
@@ -30,7 +32,9 @@ def create_app(*, run_worker: bool = False, database_url: str | None = None, wor
         async with jobs_app.open_async():
             worker = None
             if run_worker:
-                worker = asyncio.create_task(worker_loop(jobs_app, concurrency=worker_concurrency, install_signal_handlers=False))
+                worker = asyncio.create_task(
+                    worker_loop(jobs_app, concurrency=worker_concurrency, install_signal_handlers=False)
+                )
             try:
                 yield
             finally:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from sqlalchemy import Connection
@@ -60,6 +61,15 @@ def float8_column(values: np.ndarray, *, nan_is_null: bool = True) -> BinaryColu
     lengths = np.where(null, 4, 12).astype(np.int64)
     keep = np.arange(12)[None, :] < lengths[:, None]
     return BinaryColumn(rec.view(np.uint8).reshape(n, 12)[keep], lengths)
+
+
+def int_column(values: np.ndarray | int, n: int, kind: str = "int8") -> BinaryColumn:
+    """An ``int4`` or ``int8`` column (a scalar is repeated ``n`` times); no NULLs."""
+    code, size = {"int4": (">i4", 4), "int8": (">i8", 8)}[kind]
+    rec = np.empty(n, dtype=np.dtype([("len", ">i4"), ("v", code)]))
+    rec["len"] = size
+    rec["v"] = values
+    return BinaryColumn(rec.view(np.uint8).ravel(), np.full(n, 4 + size, dtype=np.int64))
 
 
 def float8_array_column(
@@ -109,7 +119,11 @@ def float8_array_column(
 
 def text_column(values: Sequence[str | None]) -> BinaryColumn:
     """A ``text`` column (UTF-8); ``None`` → NULL."""
-    encoded = [None if v is None else v.encode() for v in values]
+    return bytes_column([None if v is None else v.encode() for v in values])
+
+
+def bytes_column(encoded: Sequence[bytes | None]) -> BinaryColumn:
+    """A column of values already in their binary form (bytea, or EWKB for ``geometry``); None → NULL."""
     lengths = np.array([4 if b is None else 4 + len(b) for b in encoded], dtype=np.int64)
     data = b"".join(b"\xff\xff\xff\xff" if b is None else len(b).to_bytes(4, "big") + b for b in encoded)
     return BinaryColumn(np.frombuffer(data, dtype=np.uint8), lengths)
@@ -156,3 +170,55 @@ def copy_binary(conn: Connection, table: str, names: Sequence[str], columns: Seq
             cp.write(encode_tuples([c.rows(lo, hi) for c in columns]))
         cp.write(TRAILER)
     return n
+
+
+# Fixed-width rows: one structured numpy array is the whole COPY body (no per-row scatter).
+_FIXED_TYPES = {"int4": (">i4", 4), "int8": (">i8", 8), "float8": (">f8", 8)}
+
+
+def copy_fixed_width(conn: Connection, table: str, columns: Sequence[tuple[str, str, Any]]) -> int:
+    """COPY fixed-width numeric columns in PostgreSQL's binary format, encoded with one numpy pass.
+
+    ``columns`` are (name, type, values) with type int4, int8 or float8 and values an array of the
+    row count or a scalar (repeated). No NULLs. Returns the number of rows written.
+    """
+    n = max((len(v) for _, _, v in columns if np.ndim(v)), default=0)
+    fields: list[tuple[str, str]] = [("nfields", ">i2")]
+    for i, (_, kind, _) in enumerate(columns):
+        fields += [(f"len{i}", ">i4"), (f"v{i}", _FIXED_TYPES[kind][0])]
+    rec = np.empty(n, dtype=np.dtype(fields))
+    rec["nfields"] = len(columns)
+    for i, (_, kind, values) in enumerate(columns):
+        rec[f"len{i}"] = _FIXED_TYPES[kind][1]
+        rec[f"v{i}"] = values
+    pg = driver_connection(conn)
+    names = ", ".join(name for name, _, _ in columns)
+    with pg.cursor() as cur, cur.copy(f"COPY {table} ({names}) FROM STDIN (FORMAT BINARY)") as cp:
+        cp.write(SIGNATURE)
+        data = rec.tobytes()
+        step = 8 << 20
+        for start in range(0, len(data), step):
+            cp.write(data[start : start + step])
+        cp.write(b"\xff\xff")
+    return n
+
+
+_SEND = {"int4": ("int4send", ">i4"), "int8": ("int8send", ">i8"), "float8": ("float8send", ">f8")}
+
+
+def fetch_fixed_width(
+    conn: Connection, select_sql: str, params: Sequence[object], columns: Sequence[tuple[str, str]]
+) -> np.ndarray:
+    """Rows of ``select_sql`` as a numpy structured array, sent by the server as one bytea.
+
+    ``columns`` are (SQL expression, type) over ``select_sql``'s output aliased ``r``; the server
+    concatenates each row's binary ``send`` form (``string_agg``), so 300,000 rows arrive in one
+    value instead of 300,000 Python tuples. NULLs are not allowed.
+    """
+    exprs = " || ".join(f"{_SEND[kind][0]}({expr})" for expr, kind in columns)
+    dtype = np.dtype([(f"c{i}", _SEND[kind][1]) for i, (_, kind) in enumerate(columns)])
+    pg = driver_connection(conn)
+    with pg.cursor(binary=True) as cur:
+        cur.execute(f"SELECT string_agg({exprs}, ''::bytea) FROM ({select_sql}) r", params)
+        blob = cur.fetchone()[0]  # type: ignore[index]
+    return np.frombuffer(blob or b"", dtype=dtype)

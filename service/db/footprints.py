@@ -8,42 +8,49 @@ import numpy as np
 import shapely
 from sqlalchemy import Connection, text
 
-from service.db.copy import copy_rows, pg_array
+from service.db.copy_binary import (
+    bytes_column,
+    copy_binary,
+    float8_array_column,
+    float8_column,
+    int_column,
+    text_column,
+)
 from service.geometry.footprints import FootprintBatch
 
 
 def replace_footprints(
     conn: Connection, site_id: int, visit_id: int, view_ids: np.ndarray, batch: FootprintBatch
 ) -> int:
-    """Delete the visit's footprints and write the new batch (caller holds the transaction)."""
-    polys = shapely.set_srid(batch.polygons(), 4326)
-    wkb = shapely.to_wkb(polys, hex=True, include_srid=True)
+    """Delete the visit's footprints and write the new batch with one binary COPY (caller holds the
+    transaction). Geometries travel as EWKB (SRID 4326), which PostGIS' binary input accepts."""
+    n = len(view_ids)
+    wkb = shapely.to_wkb(shapely.set_srid(batch.polygons(), 4326), include_srid=True)
     conn.execute(
         text("DELETE FROM footprints WHERE site_id = :s AND visit_id = :v"), {"s": site_id, "v": visit_id}
     )
-    ranges = batch.corner_ranges
-
-    def rows():  # type: ignore[no-untyped-def]
-        for i in range(len(view_ids)):
-            r = ranges[i]
-            yield (
-                site_id,
-                int(view_ids[i]),
-                visit_id,
-                wkb[i],
-                float(batch.area_m2[i]),
-                float(batch.width_m[i]),
-                str(batch.range_source[i]),
-                pg_array(r) if np.isfinite(r).all() else None,
-            )
-
-    copy_rows(
+    ranges = np.asarray(batch.corner_ranges, dtype=np.float64)
+    columns = [
+        int_column(site_id, n, "int4"),
+        int_column(np.asarray(view_ids, dtype=np.int64), n, "int8"),
+        int_column(visit_id, n, "int4"),
+        bytes_column(list(wkb)),
+        float8_column(batch.area_m2, nan_is_null=False),
+        float8_column(batch.width_m, nan_is_null=False),
+        text_column([str(x) for x in batch.range_source]),
+        float8_array_column(
+            np.where(np.isfinite(ranges).all(axis=1)[:, None], ranges, np.nan),
+            n,
+            nan_elements_null=True,
+            null_when_all_missing=True,
+        ),
+    ]
+    return copy_binary(
         conn,
         "footprints",
         ("site_id", "view_id", "visit_id", "geom", "area_m2", "width_m", "range_source", "corner_ranges"),
-        rows(),
+        columns,
     )
-    return len(view_ids)
 
 
 @dataclass

@@ -17,7 +17,8 @@ import numpy as np
 import shapely
 from sqlalchemy import Connection, text
 
-from service.db.copy import copy_fixed_width, driver_connection
+from service.db.copy import driver_connection
+from service.db.copy_binary import copy_fixed_width, fetch_fixed_width
 from service.db.footprints import StoredFootprints, load_footprints
 from service.geometry.polygon_iou import pair_iou
 from service.settings import get_settings
@@ -36,17 +37,14 @@ def candidate_pairs_gist(
     (IoU > 0 implies intersection). GiST keeps float4 boxes, so it returns about twice the
     candidates of exact boxes; the ids travel back as one bytea of big-endian int8 pairs.
     """
-    pg = driver_connection(conn)
-    with pg.cursor(binary=True) as cur:
-        cur.execute(
-            "SELECT string_agg(int8send(a.view_id) || int8send(b.view_id), ''::bytea) FROM footprints a "
-            "JOIN footprints b ON b.site_id = a.site_id AND b.geom && a.geom "
-            "WHERE a.site_id = %s AND a.visit_id = %s AND b.visit_id = %s",
-            (site_id, visit_a, visit_b),
-        )
-        blob = cur.fetchone()[0]  # type: ignore[index]
-    pairs = np.frombuffer(blob or b"", dtype=">i8").reshape(-1, 2).astype(np.int64)
-    return pairs[:, 0].copy(), pairs[:, 1].copy()
+    rows = fetch_fixed_width(
+        conn,
+        "SELECT a.view_id AS a, b.view_id AS b FROM footprints a JOIN footprints b "
+        "ON b.site_id = a.site_id AND b.geom && a.geom WHERE a.site_id = %s AND a.visit_id = %s AND b.visit_id = %s",
+        (site_id, visit_a, visit_b),
+        [("r.a", "int8"), ("r.b", "int8")],
+    )
+    return rows["c0"].astype(np.int64), rows["c1"].astype(np.int64)
 
 
 def candidate_pairs_memory(fa: StoredFootprints, fb: StoredFootprints) -> tuple[np.ndarray, np.ndarray]:
@@ -154,19 +152,19 @@ def load_links(
 ) -> DirectedLinks:
     va, vb = ordered(query_visit, db_visit)
     qcol, dcol = _directed_sql(query_visit, db_visit)
-    pg = driver_connection(conn)
-    with pg.cursor(binary=True) as cur:
-        cur.execute(
-            f"SELECT {qcol}, {dcol}, iou, distance_m FROM links WHERE site_id = %s AND visit_a = %s "
-            f"AND visit_b = %s AND iou > %s ORDER BY {qcol}, {dcol}",
-            (site_id, va, vb, min_iou),
-        )
-        rows = cur.fetchall()
-    if not rows:
-        z = np.zeros(0)
-        return DirectedLinks(np.zeros(0, np.int64), np.zeros(0, np.int64), z, z)
-    q, d, iou, dist = zip(*rows, strict=True)
-    return DirectedLinks(np.asarray(q, np.int64), np.asarray(d, np.int64), np.asarray(iou), np.asarray(dist))
+    rows = fetch_fixed_width(
+        conn,
+        f"SELECT {qcol} AS q, {dcol} AS d, iou, distance_m FROM links WHERE site_id = %s AND visit_a = %s "
+        f"AND visit_b = %s AND iou > %s ORDER BY {qcol}, {dcol}",
+        (site_id, va, vb, min_iou),
+        [("r.q", "int8"), ("r.d", "int8"), ("r.iou", "float8"), ("r.distance_m", "float8")],
+    )
+    return DirectedLinks(
+        rows["c0"].astype(np.int64),
+        rows["c1"].astype(np.int64),
+        rows["c2"].astype(np.float64),
+        rows["c3"].astype(np.float64),
+    )
 
 
 def stream_link_rows(

@@ -19,6 +19,7 @@ from sqlalchemy import (
     ForeignKeyConstraint,
     Index,
     Integer,
+    LargeBinary,
     String,
     Text,
     UniqueConstraint,
@@ -124,6 +125,19 @@ class LinkPair(Base):
     visit_b: Mapped[int] = mapped_column(Integer, primary_key=True)
     n_links: Mapped[int] = mapped_column(Integer)
     stored_min_iou: Mapped[float] = mapped_column(Float)
+    computed_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
+
+
+class VisitCoverage(Base):
+    """Union of a visit's footprints: WGS84 for clients, site-frame metres (WKB) for areas."""
+
+    __tablename__ = "visit_coverage"
+    site_id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    visit_id: Mapped[int] = mapped_column(ForeignKey("visits.id", ondelete="CASCADE"), primary_key=True)
+    geom = mapped_column(Geometry("MULTIPOLYGON", srid=4326, spatial_index=False), nullable=False)
+    local_wkb: Mapped[bytes] = mapped_column(LargeBinary)
+    area_m2: Mapped[float] = mapped_column(Float)
+    footprints: Mapped[int] = mapped_column(Integer)
     computed_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
 
 

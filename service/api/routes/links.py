@@ -9,17 +9,20 @@ from collections.abc import Iterator
 from typing import Annotated
 
 import numpy as np
+import shapely
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import StreamingResponse
-from sqlalchemy import Connection, Engine
+from sqlalchemy import Connection, Engine, text
 
 from service.api.dependencies import EngineDep, MinIou, wants_csv
 from service.api.errors import ApiError
 from service.api.schemas import LinksOut, StatsOut
 from service.db import links as link_store
+from service.db.coverage import load_coverage
 from service.db.footprints import load_footprints
 from service.db.sites import get_visit, site_frame
-from service.visit_pair_stats import visit_pair_stats
+from service.geometry.geodesy import LocalFrame
+from service.visit_pair_stats import VisitSummary, coverage, visit_pair_stats
 
 router = APIRouter(prefix="/v1", tags=["links"])
 
@@ -92,25 +95,42 @@ def get_links(
     )
 
 
+def visit_summary(conn: Connection, visit_id: int) -> VisitSummary:
+    row = conn.execute(
+        text(
+            "SELECT (SELECT count(*) FROM views WHERE visit_id = :v) AS views, "
+            "(SELECT avg(altitude) FROM views WHERE visit_id = :v) AS alt, "
+            "(SELECT coalesce(sum(width_m), 0) FROM footprints WHERE visit_id = :v) AS wsum, "
+            "(SELECT count(*) FROM footprints WHERE visit_id = :v) AS n"
+        ),
+        {"v": visit_id},
+    ).one()
+    return VisitSummary(
+        int(row.views), None if row.alt is None else float(row.alt), float(row.wsum), int(row.n)
+    )
+
+
+def visit_coverage(conn: Connection, visit_id: int, frame: LocalFrame | None) -> shapely.Geometry:
+    """The stored coverage; computed from the footprints when the job has not stored one."""
+    stored = load_coverage(conn, visit_id)
+    if stored is not None:
+        return stored
+    fp = load_footprints(conn, visit_id)
+    if frame is None or len(fp) == 0:
+        return shapely.Polygon()
+    n, e = frame.to_local(fp.corners_lonlat[..., 1].ravel(), fp.corners_lonlat[..., 0].ravel())
+    return coverage(np.stack([e.reshape(-1, 4), n.reshape(-1, 4)], axis=-1))
+
+
 def pair_stats(conn: Connection, query_visit_id: int, db_visit_id: int, min_iou: float) -> StatsOut:
     site_id = check_pair(conn, query_visit_id, db_visit_id)
     frame = site_frame(conn, site_id)
-    fq, fd = load_footprints(conn, query_visit_id), load_footprints(conn, db_visit_id)
     links = link_store.load_links(conn, site_id, query_visit_id, db_visit_id, min_iou)
-
-    def metric(corners: np.ndarray) -> np.ndarray:
-        if frame is None or len(corners) == 0:
-            return np.zeros((0, 4, 2))
-        n, e = frame.to_local(corners[..., 1].ravel(), corners[..., 0].ravel())
-        return np.stack([e.reshape(-1, 4), n.reshape(-1, 4)], axis=-1)
-
     stats = visit_pair_stats(
-        metric(fq.corners_lonlat),
-        metric(fd.corners_lonlat),
-        fq.altitude,
-        fd.altitude,
-        fq.width_m,
-        fd.width_m,
+        visit_summary(conn, query_visit_id),
+        visit_summary(conn, db_visit_id),
+        visit_coverage(conn, query_visit_id, frame),
+        visit_coverage(conn, db_visit_id, frame),
         links.query_view,
         links.distance_m,
         min_iou,

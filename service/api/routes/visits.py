@@ -15,6 +15,7 @@ from service.api.dependencies import EngineDep, JobsAppDep
 from service.api.errors import ApiError, describe_validation_errors
 from service.api.routes.sites import visit_out
 from service.api.schemas import JobAccepted, ViewsIn, VisitOut
+from service.db.coverage import coverage_feature
 from service.db.footprints import footprint_feature_rows
 from service.db.sites import get_visit
 from service.ingest.views_ingest import ingest_views
@@ -169,3 +170,14 @@ def get_footprints(visit_id: int, engine: EngineDep) -> Response:
         + "]}"
     )
     return Response(body, media_type="application/geo+json")
+
+
+@router.get("/visits/{visit_id}/coverage", responses={200: {"content": {"application/geo+json": {}}}})
+def get_coverage(visit_id: int, engine: EngineDep) -> Response:
+    """The union of the visit's footprints as a GeoJSON Feature (MultiPolygon, WGS84) with its area."""
+    with engine.connect() as conn:
+        get_visit(conn, visit_id)
+        feature = coverage_feature(conn, visit_id)
+    if feature is None:
+        raise ApiError(404, f"visit {visit_id} has no footprints yet (its job may still be running)")
+    return Response(json.dumps(feature), media_type="application/geo+json")

@@ -1,0 +1,74 @@
+"""Visit coverage (union of footprints), stored by the footprint job, read by the statistics."""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+from sqlalchemy import Connection, text
+
+from service.geometry.geodesy import LocalFrame
+from service.visit_pair_stats import coverage
+
+
+def replace_coverage(
+    conn: Connection, site_id: int, visit_id: int, corners_ne: np.ndarray, frame: LocalFrame
+) -> float:
+    """Union of the visit's footprints ((N, 4, 2) north/east corners); stores it, returns its area (m²)."""
+    local = coverage(corners_ne)  # x = east, y = north
+
+    def to_wgs84(xy: np.ndarray) -> np.ndarray:
+        lat, lon = frame.to_wgs84(xy[:, 1], xy[:, 0])
+        return np.stack([lon, lat], axis=1)
+
+    geo = shapely.transform(local, to_wgs84)
+    if geo.geom_type == "Polygon":
+        geo = shapely.MultiPolygon([geo])
+    conn.execute(
+        text("DELETE FROM visit_coverage WHERE site_id = :s AND visit_id = :v"), {"s": site_id, "v": visit_id}
+    )
+    conn.execute(
+        text(
+            "INSERT INTO visit_coverage (site_id, visit_id, geom, local_wkb, area_m2, footprints) "
+            "VALUES (:s, :v, ST_GeomFromWKB(:g, 4326), :w, :a, :n)"
+        ),
+        {
+            "s": site_id,
+            "v": visit_id,
+            "g": shapely.to_wkb(geo),
+            "w": shapely.to_wkb(local),
+            "a": float(local.area),
+            "n": len(corners_ne),
+        },
+    )
+    return float(local.area)
+
+
+def load_coverage(conn: Connection, visit_id: int) -> shapely.Geometry | None:
+    """The stored site-frame coverage (x = east, y = north, metres), or None when not computed."""
+    wkb = conn.execute(
+        text("SELECT local_wkb FROM visit_coverage WHERE visit_id = :v"), {"v": visit_id}
+    ).scalar()
+    return None if wkb is None else shapely.from_wkb(bytes(wkb))
+
+
+def coverage_feature(conn: Connection, visit_id: int) -> dict[str, object] | None:
+    row = conn.execute(
+        text(
+            "SELECT ST_AsGeoJSON(geom, 15) AS g, area_m2, footprints, computed_at FROM visit_coverage WHERE visit_id = :v"
+        ),
+        {"v": visit_id},
+    ).first()
+    if row is None:
+        return None
+    import json
+
+    return {
+        "type": "Feature",
+        "geometry": json.loads(row.g),
+        "properties": {
+            "visit_id": visit_id,
+            "area_m2": row.area_m2,
+            "footprints": row.footprints,
+            "computed_at": row.computed_at.isoformat(),
+        },
+    }
