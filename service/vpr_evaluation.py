@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -166,6 +167,13 @@ class PairEvaluation:
     indices: np.ndarray
 
 
+def _ground_truth_on_new_connection(
+    engine: Engine, pair: PairDescriptors, kind: str, min_iou: float, max_distance: float | None
+) -> GroundTruth:
+    with engine.connect() as conn:
+        return ground_truth(conn, pair, kind, min_iou, max_distance)
+
+
 def evaluate_pair(
     engine: Engine,
     query_visit: int,
@@ -178,8 +186,11 @@ def evaluate_pair(
 ) -> PairEvaluation:
     with engine.connect() as conn:
         pair = load_pair(conn, query_visit, db_visit, model)
-        truth = ground_truth(conn, pair, kind, min_iou, max_distance)
-    dist, idx = ranked(pair, max(ks))
+    # The ground truth comes from the database while FAISS searches (FAISS releases the GIL).
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        truth_future = pool.submit(_ground_truth_on_new_connection, engine, pair, kind, min_iou, max_distance)
+        dist, idx = ranked(pair, max(ks))
+        truth = truth_future.result()
     result = evaluate(
         idx, truth.link_q, truth.link_d, len(pair.query.view_ids), ks, n_database=len(pair.db.view_ids)
     )

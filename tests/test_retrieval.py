@@ -35,7 +35,8 @@ def test_top_k_matches_brute_force(seed: int, nq: int) -> None:
     assert idx.dtype == np.int64
     assert dist.shape == idx.shape == (nq, k)
     np.testing.assert_array_equal(idx, bi[:, :k])
-    np.testing.assert_allclose(dist, bd[:, :k], rtol=1e-12, atol=1e-12)
+    # well-separated rows keep FAISS's float32 distances
+    np.testing.assert_allclose(dist, bd[:, :k], rtol=1e-5, atol=1e-5)
 
 
 def test_float16_input_and_memmap(tmp_path: Path) -> None:
@@ -49,7 +50,7 @@ def test_float16_input_and_memmap(tmp_path: Path) -> None:
     bd, bi = _brute(db16, q16, 7)
     dist, idx = top_k(ro, q16, 7)
     np.testing.assert_array_equal(idx, bi)
-    np.testing.assert_allclose(dist, bd, rtol=1e-12)
+    np.testing.assert_allclose(dist, bd, rtol=1e-5)
 
 
 def test_as_float32_does_not_copy_float32(tmp_path: Path) -> None:
@@ -129,7 +130,7 @@ def test_index_factory_ivf_with_training_and_padding() -> None:
     np.testing.assert_array_equal(idx[:, 0], np.arange(6))
     valid = idx >= 0
     recomputed = ((db[np.where(valid, idx, 0)].astype(np.float64) - q[:, None, :]) ** 2).sum(-1)
-    np.testing.assert_allclose(dist[valid], recomputed[valid], rtol=1e-12)
+    np.testing.assert_allclose(dist[valid], recomputed[valid], rtol=1e-5)
     # nprobe = 1 and two well-separated clusters of 100: only 100 candidates exist for K = 150,
     # so the row is padded with -1 / inf at its end.
     two = np.concatenate([rng.standard_normal((100, 16)), 1000.0 + rng.standard_normal((100, 16))])
@@ -214,3 +215,20 @@ def test_index_cache_failed_build_not_cached() -> None:
     assert "k" not in cache
     idx = cache.get_or_build("k", lambda: faiss.IndexFlatL2(4))
     assert cache.get("k") is idx
+
+
+def test_near_ties_are_ordered_by_exact_distances() -> None:
+    # Database rows at distances from the query that differ by ~1e-9 relative: below float32
+    # resolution, so FAISS may order them either way; the result must follow float64.
+    rng = np.random.default_rng(11)
+    d = 64
+    q = rng.standard_normal((30, d)).astype(np.float32)
+    base = rng.standard_normal((1, d)).astype(np.float32)
+    db = np.repeat(base, 6, axis=0)
+    for j in range(6):
+        db[j, j] += np.float32(1e-3) * (j + 1) * (1 if j % 2 else -1)  # tiny, exactly representable steps
+    db = np.concatenate([db, rng.standard_normal((200, d)).astype(np.float32) * 3 + 20]).astype(np.float32)
+    bd, bi = _brute(db, q, 6)
+    dist, idx = top_k(db, q, 6)
+    np.testing.assert_array_equal(idx, bi)
+    np.testing.assert_allclose(dist, bd, rtol=1e-12)  # near-tie rows carry exact float64 distances

@@ -1,20 +1,25 @@
 """Top-K image similarity search (seed eq. image_similarity_search).
 
 For every query descriptor ``f_q`` the K database descriptors minimising the squared L2 distance
-``||f_q - f_p||²`` are returned, ordered by rank. The search itself runs in FAISS (as in the seed);
-afterwards the exact squared distances of the returned candidates are recomputed in float64 and each
-row is re-sorted stably by ``(distance, database index)``.
+``||f_q - f_p||²`` are returned, ordered by rank. The search itself runs in FAISS (as in the seed).
 
 Determinism and ties
 --------------------
-* Within the returned list the order is always ``(exact float64 distance, database index)``
-  ascending, so equal distances list the lower database index first.
-* At the K boundary (which candidates make it into the list at all) ties also prefer the lower
+* Within the returned list the order is always ``(distance, database index)`` ascending, so equal
+  distances list the lower database index first.
+* FAISS computes distances in float32 (``||q||² + ||p||² − 2 q·p``), whose rounding could order two
+  nearly equidistant candidates differently from the exact distances. One extra candidate is
+  fetched, and every row in which two adjacent candidates (the K-th and (K+1)-th included) are
+  closer than a conservative bound on that rounding (``_NEAR_TIE`` × (||q||² + ||p||²)) has the
+  exact squared distances of its candidates recomputed in float64 and is re-sorted; other rows
+  keep FAISS's distances, whose order the bound guarantees. Recomputing every row instead would
+  gather K full descriptors per query (1.5 GB at 2,267 × 20 × 8,448 float32) and cost more than
+  the search itself.
+* At the K boundary (which candidates make it into the list at all) exact ties prefer the lower
   database index: FAISS's result heap compares ``(distance, id)`` and keeps the earlier index on an
   equal distance (verified in ``tests/test_retrieval.py`` with duplicated database vectors, for the
-  single-query and the BLAS batch code paths). With ``refine_margin > 0`` a few extra candidates are
-  fetched and the cut to K is made after the exact re-sort, which also resolves near-ties that
-  float32 rounding inside FAISS could order differently from the exact distances.
+  single-query and the BLAS batch code paths). ``refine_margin > 0`` fetches more candidates
+  before the cut to K.
 
 Memory
 ------
@@ -47,6 +52,10 @@ __all__ = [
 _ADD_CHUNK_ROWS = 4096
 #: Upper bound on the float64 scratch buffer used for the exact distance recomputation.
 _RERANK_BUDGET_BYTES = 32 * 1024 * 1024
+#: Bound on FAISS's float32 distance error as a fraction of ||q||² + ||p||². Measured: at most
+#: 1.5e-7 on 2,267 × 6,280 × 8,448-D unit descriptors (bench/bench_recall.py data); 2e-6 leaves a
+#: factor of 13 and sends ~4% of such rows to the exact path.
+_NEAR_TIE = 2e-6
 
 
 def _check_descriptors(x: np.ndarray, name: str) -> np.ndarray:
@@ -164,17 +173,36 @@ def search_index(
     k_out = min(int(k), nd)
     if k_out == 0 or nq == 0:
         return np.zeros((nq, k_out), dtype=np.float64), np.zeros((nq, k_out), dtype=np.int64)
-    k_fetch = min(nd, k_out + int(refine_margin))
-    _, idx = index.search(as_float32(q), k_fetch)
+    k_fetch = min(nd, k_out + 1 + int(refine_margin))
+    faiss_dist, idx = index.search(as_float32(q), k_fetch)
     idx = np.asarray(idx, dtype=np.int64)
-    dist = _exact_sq_l2(db, q, idx)
-    # Stable re-sort by (distance, index); -1 padding has distance inf and stays last.
+    dist = np.asarray(faiss_dist, dtype=np.float64)
     pad = idx < 0
+    dist[pad] = np.inf
+    near = _near_tie_rows(db, q, idx, dist)
+    if near.any():
+        dist[near] = _exact_sq_l2(db, q[near], idx[near])
+    # Stable re-sort by (distance, index); -1 padding has distance inf and stays last.
     tie_key = np.where(pad, np.iinfo(np.int64).max, idx)
     order = np.lexsort((tie_key, dist), axis=-1)
     idx = np.take_along_axis(idx, order, axis=1)[:, :k_out]
     dist = np.take_along_axis(dist, order, axis=1)[:, :k_out]
     return np.ascontiguousarray(dist), np.ascontiguousarray(idx)
+
+
+def _near_tie_rows(db: np.ndarray, q: np.ndarray, idx: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Rows with two adjacent candidates closer than FAISS's float32 rounding could separate."""
+    if dist.shape[1] < 2:
+        return np.zeros(len(dist), dtype=bool)
+    q_norm2 = np.einsum("ij,ij->i", q, q, dtype=np.float64)
+    # ||p||² = dist − ||q||² + 2 q·p is not available; bound ||p||² via the triangle inequality
+    # ||p|| ≤ ||q|| + sqrt(dist), which needs no database rows.
+    p_norm2 = (np.sqrt(q_norm2)[:, None] + np.sqrt(np.maximum(dist, 0.0))) ** 2
+    scale = q_norm2[:, None] + p_norm2
+    tol = _NEAR_TIE * np.maximum(scale[:, 1:], scale[:, :-1])
+    gaps = np.diff(dist, axis=1)
+    finite = np.isfinite(dist[:, 1:]) & np.isfinite(dist[:, :-1])
+    return ((gaps <= tol) & finite).any(axis=1)
 
 
 def top_k(
