@@ -31,6 +31,9 @@ class Settings(BaseSettings):
         description="candidate pairs for linking: an in-memory STRtree of exact bounding boxes, or the GiST index",
     )
     faiss_index: str = Field(default="Flat", description="FAISS index_factory string for database visits")
+    response_cache_bytes: int = Field(
+        default=512 * 1024**2, description="memory for rendered link and recall bodies (per API process)"
+    )
     job_stall_seconds: float = Field(
         default=60.0, description="a running job without heartbeat this long is retried"
     )

@@ -167,6 +167,32 @@ class PairEvaluation:
     indices: np.ndarray
 
 
+def evaluation_key(engine: Engine, query_visit: int, db_visit: int, model: str) -> tuple[object, ...]:
+    """What an evaluation of the pair depends on: descriptor versions, link generation, index type.
+
+    Unknown visits or descriptors give a key too (the evaluation then raises the proper error).
+    """
+    with engine.connect() as conn:
+        rows = conn.execute(
+            text("SELECT visit_id, version FROM descriptor_sets WHERE visit_id IN (:q, :d) AND model = :m"),
+            {"q": query_visit, "d": db_visit, "m": model},
+        ).all()
+        versions = {r.visit_id: r.version for r in rows}
+        generation = conn.execute(
+            text("SELECT computed_at FROM link_pairs WHERE visit_a = :a AND visit_b = :b"),
+            {"a": min(query_visit, db_visit), "b": max(query_visit, db_visit)},
+        ).scalar()
+    return (
+        query_visit,
+        db_visit,
+        model,
+        versions.get(query_visit),
+        versions.get(db_visit),
+        generation,
+        get_settings().faiss_index,
+    )
+
+
 def _ground_truth_on_new_connection(
     engine: Engine, pair: PairDescriptors, kind: str, min_iou: float, max_distance: float | None
 ) -> GroundTruth:

@@ -276,3 +276,38 @@ def test_reupload_replaces_atomically(
     # a subset of views may have descriptors; the rest are reported
     r = upload(client, vid, "subset", pair["desc"][2][:10], names[:10])
     assert r.status_code == 201 and r.json()["views_without_descriptors"] == len(names) - 10
+
+
+def test_recall_and_links_are_cached_per_data_generation(client: httpx.Client, pair: dict) -> None:
+    dbv, qv = pair["visits"][0], pair["visits"][1]
+    params = {"model": "toy", "k": "1,10"}
+    first = client.get(f"/v1/visit-pairs/{qv}/{dbv}/recall", params=params)
+    again = client.get(f"/v1/visit-pairs/{qv}/{dbv}/recall", params=params)
+    assert first.headers["etag"] == again.headers["etag"] and first.json() == again.json()
+    r = client.get(
+        f"/v1/visit-pairs/{qv}/{dbv}/recall", params=params, headers={"If-None-Match": first.headers["etag"]}
+    )
+    assert r.status_code == 304
+    # new descriptors: a new generation, a new answer
+    names = [v["image"] for v in pair["views"][1]]
+    shuffled = pair["desc"][1][::-1].copy()
+    assert upload(client, qv, "toy", shuffled, names).status_code == 200
+    changed = client.get(f"/v1/visit-pairs/{qv}/{dbv}/recall", params=params)
+    assert (
+        changed.headers["etag"] != first.headers["etag"]
+        and changed.json()["recall"] != first.json()["recall"]
+    )
+    assert upload(client, qv, "toy", pair["desc"][1], names).status_code == 200  # restore for other tests
+    assert (
+        client.get(f"/v1/visit-pairs/{qv}/{dbv}/recall", params=params).json()["recall"]
+        == first.json()["recall"]
+    )
+    links = client.get(f"/v1/visit-pairs/{qv}/{dbv}/links")
+    cached = client.get(f"/v1/visit-pairs/{qv}/{dbv}/links")
+    assert cached.content == links.content and "etag" in cached.headers
+    assert (
+        client.get(
+            f"/v1/visit-pairs/{qv}/{dbv}/links", headers={"If-None-Match": cached.headers["etag"]}
+        ).status_code
+        == 304
+    )

@@ -10,6 +10,7 @@ from collections.abc import AsyncIterator
 from fastapi import FastAPI
 
 from service.api.errors import install_error_handlers
+from service.api.response_cache import ResponseCache
 from service.api.routes import evaluation, jobs, links, range_data, sites, thresholds, visits
 
 log = logging.getLogger("benthic.api")
@@ -22,11 +23,13 @@ def create_app(
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         from service.db.engine import database_url as resolve_url
         from service.db.engine import engine_for
+        from service.settings import get_settings
         from workers.app import get_app
         from workers.runner import run_worker as worker_loop
 
         url = database_url or resolve_url()
         app.state.engine = engine_for(url)
+        app.state.response_cache = ResponseCache(get_settings().response_cache_bytes)
         jobs_app = get_app()
         app.state.jobs_app = jobs_app
         async with jobs_app.open_async():

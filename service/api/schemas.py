@@ -170,3 +170,28 @@ class StatsOut(BaseModel):
     avg_db_footprint_width_m: float | None
     location_distance_p95_m: float | None
     min_iou: float
+
+
+class RecallOut(BaseModel):
+    """Recall of one visit pair; metric dicts are keyed by K (as strings)."""
+
+    query_visit_id: int
+    db_visit_id: int
+    model: str
+    ground_truth: str
+    k: list[int]
+    recall: dict[str, float | None] = Field(description="VPR Recall@K over valid queries")
+    recall_all_queries: dict[str, float | None] = Field(description="invalid queries count as misses")
+    ir_recall: dict[str, float | None] = Field(description="TP@K / (TP@K + FN@K) over all links")
+    map_at_k: dict[str, float | None]
+    tp: dict[str, int]
+    recognised: dict[str, int]
+    valid_queries: int
+    queries: int
+    database_views: int
+    links: int
+    alq: float | None
+    min_iou: float | None
+    distance_threshold: float | None = Field(description="location ground truth radius (m)")
+    footprint_links_total: int
+    conventions: dict[str, str]

@@ -10,14 +10,12 @@ stored once per unordered visit pair (``visit_a < visit_b``) and served in eithe
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 import shapely
 from sqlalchemy import Connection, text
 
-from service.db.copy import driver_connection
 from service.db.copy_binary import copy_fixed_width, fetch_fixed_width
 from service.db.footprints import StoredFootprints, load_footprints
 from service.geometry.polygon_iou import pair_iou
@@ -119,15 +117,23 @@ def compute_pair_links(conn: Connection, site_id: int, visit_x: int, visit_y: in
     return len(view_a)
 
 
-def pair_state(conn: Connection, site_id: int, visit_x: int, visit_y: int) -> tuple[int, float] | None:
+@dataclass
+class PairState:
+    n_links: int
+    stored_min_iou: float
+    computed_at: object  # the links' generation: changes whenever they are recomputed
+
+
+def pair_state(conn: Connection, site_id: int, visit_x: int, visit_y: int) -> PairState | None:
     va, vb = ordered(visit_x, visit_y)
     row = conn.execute(
         text(
-            "SELECT n_links, stored_min_iou FROM link_pairs WHERE site_id = :s AND visit_a = :a AND visit_b = :b"
+            "SELECT n_links, stored_min_iou, computed_at FROM link_pairs "
+            "WHERE site_id = :s AND visit_a = :a AND visit_b = :b"
         ),
         {"s": site_id, "a": va, "b": vb},
     ).first()
-    return None if row is None else (int(row.n_links), float(row.stored_min_iou))
+    return None if row is None else PairState(int(row.n_links), float(row.stored_min_iou), row.computed_at)
 
 
 @dataclass
@@ -167,24 +173,9 @@ def load_links(
     )
 
 
-def stream_link_rows(
-    conn: Connection, site_id: int, query_visit: int, db_visit: int, min_iou: float, batch: int = 20000
-) -> Iterator[list[tuple[str, str, float, float]]]:
-    """(query image, db image, iou, distance) in batches from a server-side cursor."""
-    va, vb = ordered(query_visit, db_visit)
-    qcol, dcol = _directed_sql(query_visit, db_visit)
-    pg = driver_connection(conn)
-    with pg.cursor(name="links_stream") as cur:
-        cur.itersize = batch
-        cur.execute(
-            f"SELECT q.image, d.image, l.iou, l.distance_m FROM links l "
-            f"JOIN views q ON q.site_id = l.site_id AND q.id = l.{qcol} "
-            f"JOIN views d ON d.site_id = l.site_id AND d.id = l.{dcol} "
-            f"WHERE l.site_id = %s AND l.visit_a = %s AND l.visit_b = %s AND l.iou > %s ORDER BY l.{qcol}, l.{dcol}",
-            (site_id, va, vb, min_iou),
-        )
-        while True:
-            rows = cur.fetchmany(batch)
-            if not rows:
-                break
-            yield rows
+def view_names(conn: Connection, visit_id: int) -> tuple[np.ndarray, list[str]]:
+    """(sorted view ids, image names) of a visit."""
+    rows = conn.execute(
+        text("SELECT id, image FROM views WHERE visit_id = :v ORDER BY id"), {"v": visit_id}
+    ).all()
+    return np.array([r.id for r in rows], dtype=np.int64), [r.image for r in rows]

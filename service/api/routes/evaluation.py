@@ -16,6 +16,8 @@ from sqlalchemy import Engine, text
 
 from service.api.dependencies import EngineDep, MinIou, wants_csv
 from service.api.errors import ApiError
+from service.api.response_cache import ResponseCache
+from service.api.schemas import RecallOut
 from service.db import descriptors as descriptor_store
 from service.db.sites import NotFound, get_visit
 from service.descriptor_files import (
@@ -29,7 +31,7 @@ from service.descriptor_files import (
 )
 from service.settings import get_settings
 from service.site_benchmark import site_benchmark
-from service.vpr_evaluation import EvaluationError, evaluate_pair, parse_ks, recall_summary
+from service.vpr_evaluation import EvaluationError, evaluate_pair, evaluation_key, parse_ks, recall_summary
 
 router = APIRouter(prefix="/v1", tags=["evaluation"])
 
@@ -225,25 +227,52 @@ def get_retrievals(
     return JSONResponse(body)
 
 
-@router.get("/visit-pairs/{query_visit_id}/{db_visit_id}/recall")
+@router.get("/visit-pairs/{query_visit_id}/{db_visit_id}/recall", response_model=RecallOut)
 def get_recall(
     query_visit_id: int,
     db_visit_id: int,
+    request: Request,
     engine: EngineDep,
     model: ModelQ,
     min_iou: MinIou,
     k: Annotated[str, Query(description="comma-separated rank cutoffs")] = "1,5,10,20",
     ground_truth: GroundTruthQ = "footprint",
     max_distance: MaxDistanceQ = None,
-) -> dict[str, Any]:
-    """VPR Recall@K, the all-queries convention, IR-Recall@K and mAP@K for a visit pair."""
+) -> Response:
+    """VPR Recall@K, the all-queries convention, IR-Recall@K and mAP@K for a visit pair.
+
+    Answers are cached per descriptor versions and link generation (ETag, If-None-Match)."""
+    ks = _parse_ks_or_422(k)
+    cache: ResponseCache = request.app.state.response_cache
+    key = (
+        "recall",
+        evaluation_key(engine, query_visit_id, db_visit_id, model),
+        tuple(ks),
+        ground_truth,
+        min_iou,
+        max_distance,
+    )
+
+    def compute() -> tuple[bytes, str]:
+        try:
+            ev = evaluate_pair(
+                engine, query_visit_id, db_visit_id, model, ks, ground_truth, min_iou, max_distance
+            )
+        except EvaluationError as exc:
+            raise _evaluation_error(exc) from None
+        return json.dumps(recall_summary(ev) | {"model": model}).encode(), "application/json"
+
+    hit = cache.get_or_compute(key, compute)  # one computation however many requests ask at once
+    if request.headers.get("if-none-match") == hit.etag:
+        return Response(status_code=304, headers={"ETag": hit.etag})
+    return hit.response(request.headers.get("accept-encoding", ""))
+
+
+def _parse_ks_or_422(k: str) -> list[int]:
     try:
-        ev = evaluate_pair(
-            engine, query_visit_id, db_visit_id, model, parse_ks(k), ground_truth, min_iou, max_distance
-        )
+        return parse_ks(k)
     except EvaluationError as exc:
         raise _evaluation_error(exc) from None
-    return recall_summary(ev) | {"model": model}
 
 
 @router.get(

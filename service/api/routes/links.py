@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 from collections.abc import Iterator
 from typing import Annotated
@@ -11,11 +9,12 @@ from typing import Annotated
 import numpy as np
 import shapely
 from fastapi import APIRouter, Query, Request
-from fastapi.responses import StreamingResponse
+from fastapi.responses import Response, StreamingResponse
 from sqlalchemy import Connection, Engine, text
 
 from service.api.dependencies import EngineDep, MinIou, wants_csv
 from service.api.errors import ApiError
+from service.api.response_cache import ResponseCache
 from service.api.schemas import LinksOut, StatsOut
 from service.db import links as link_store
 from service.db.coverage import load_coverage
@@ -37,36 +36,80 @@ def check_pair(conn: Connection, query_visit_id: int, db_visit_id: int) -> int:
     return q.site_id
 
 
-def _stream(engine: Engine, site_id: int, q: int, d: int, min_iou: float, as_csv: bool) -> Iterator[bytes]:
+CHUNK_LINKS = 20_000
+
+
+def render_links(
+    engine: Engine, site_id: int, q: int, d: int, min_iou: float, as_csv: bool
+) -> Iterator[bytes]:
+    """The links as JSON or CSV byte chunks: arrays from one query, image names per visit, one pass.
+
+    IoU is written with 12 significant digits (error < 1e-12), camera distance in micrometres.
+    """
     with engine.connect() as conn:
-        if as_csv:
-            yield b"query_image,db_image,iou,distance_m\n"
-            for rows in link_store.stream_link_rows(conn, site_id, q, d, min_iou):
-                buf = io.StringIO()
-                w = csv.writer(buf, lineterminator="\n")
-                w.writerows((a, b, repr(iou), repr(dist)) for a, b, iou, dist in rows)
-                yield buf.getvalue().encode()
-            return
-        yield f'{{"query_visit_id":{q},"db_visit_id":{d},"min_iou":{min_iou!r},"links":['.encode()
-        count = 0
-        for rows in link_store.stream_link_rows(conn, site_id, q, d, min_iou):
-            parts = [
-                '{"query_image":'
-                + json.dumps(a)
-                + ',"db_image":'
-                + json.dumps(b)
-                + f',"iou":{iou!r},"distance_m":{dist!r}}}'
-                for a, b, iou, dist in rows
-            ]
-            yield (("," if count else "") + ",".join(parts)).encode()
-            count += len(rows)
-        yield f'],"count":{count}}}'.encode()
+        links = link_store.load_links(conn, site_id, q, d, min_iou)
+        q_ids, q_names = link_store.view_names(conn, q)
+        d_ids, d_names = link_store.view_names(conn, d)
+    qi, di = np.searchsorted(q_ids, links.query_view), np.searchsorted(d_ids, links.db_view)
+    n = len(links)
+    if as_csv:
+        yield b"query_image,db_image,iou,distance_m\n"
+        qn, dn = [_csv_field(x) for x in q_names], [_csv_field(x) for x in d_names]
+        for lo in range(0, n, CHUNK_LINKS):
+            hi = min(n, lo + CHUNK_LINKS)
+            yield "".join(
+                f"{qn[a]},{dn[b]},{iou:.12g},{dist:.6f}\n"
+                for a, b, iou, dist in zip(
+                    qi[lo:hi].tolist(),
+                    di[lo:hi].tolist(),
+                    links.iou[lo:hi].tolist(),
+                    links.distance_m[lo:hi].tolist(),
+                    strict=True,
+                )
+            ).encode()
+        return
+    qn, dn = [json.dumps(x) for x in q_names], [json.dumps(x) for x in d_names]
+    yield f'{{"query_visit_id":{q},"db_visit_id":{d},"min_iou":{min_iou!r},"count":{n},"links":['.encode()
+    for lo in range(0, n, CHUNK_LINKS):
+        hi = min(n, lo + CHUNK_LINKS)
+        yield (
+            ("," if lo else "")
+            + ",".join(
+                f'{{"query_image":{qn[a]},"db_image":{dn[b]},"iou":{iou:.12g},"distance_m":{dist:.6f}}}'
+                for a, b, iou, dist in zip(
+                    qi[lo:hi].tolist(),
+                    di[lo:hi].tolist(),
+                    links.iou[lo:hi].tolist(),
+                    links.distance_m[lo:hi].tolist(),
+                    strict=True,
+                )
+            )
+        ).encode()
+    yield b"]}"
+
+
+def _csv_field(value: str) -> str:
+    if any(c in value for c in ',"\n\r'):
+        return '"' + value.replace('"', '""') + '"'
+    return value
+
+
+def _cached_stream(cache: ResponseCache, key: object, media: str, chunks: Iterator[bytes]) -> Iterator[bytes]:
+    """Stream the chunks and keep the body; the caller holds the key's claim, released here."""
+    try:
+        parts = []
+        for chunk in chunks:
+            parts.append(chunk)
+            yield chunk
+        cache.put(key, b"".join(parts), media)
+    finally:
+        cache.release(key)
 
 
 @router.get(
     "/visit-pairs/{query_visit_id}/{db_visit_id}/links",
     response_model=LinksOut,
-    responses={200: {"content": {"text/csv": {}}}},
+    responses={200: {"content": {"text/csv": {}}}, 304: {"description": "not modified (If-None-Match)"}},
 )
 def get_links(
     query_visit_id: int,
@@ -77,22 +120,40 @@ def get_links(
     format: Annotated[
         str | None, Query(description="json (default) or csv; or send Accept: text/csv")
     ] = None,
-) -> StreamingResponse:
-    """Links (q, d) with footprint IoU > min_iou (seed eq. camera_footprint_linking), streamed."""
+) -> Response:
+    """Links (q, d) with footprint IoU > min_iou (seed eq. camera_footprint_linking), streamed.
+
+    Bodies are cached per link generation and carry an ETag; send If-None-Match to revalidate.
+    """
     as_csv = wants_csv(request, format)
     with engine.connect() as conn:
         site_id = check_pair(conn, query_visit_id, db_visit_id)
+        state = link_store.pair_state(conn, site_id, query_visit_id, db_visit_id)
     media = "text/csv" if as_csv else "application/json"
     headers = (
         {"Content-Disposition": f'attachment; filename="links_{query_visit_id}_{db_visit_id}.csv"'}
         if as_csv
         else {}
     )
-    return StreamingResponse(
-        _stream(engine, site_id, query_visit_id, db_visit_id, min_iou, as_csv),
-        media_type=media,
-        headers=headers,
-    )
+    chunks = render_links(engine, site_id, query_visit_id, db_visit_id, min_iou, as_csv)
+    if state is None:  # not linked yet: nothing to cache
+        return StreamingResponse(chunks, media_type=media, headers=headers)
+    cache: ResponseCache = request.app.state.response_cache
+    key = ("links", query_visit_id, db_visit_id, min_iou, as_csv, state.computed_at)
+    hit = cache.get(key)
+    if hit is None:
+        rendering = cache.claim(key)
+        if rendering is None:  # we render: stream it and keep it for the next requests
+            return StreamingResponse(
+                _cached_stream(cache, key, media, chunks), media_type=media, headers=headers
+            )
+        rendering.wait(120)  # another request renders the same body: serve its result
+        hit = cache.get(key)
+        if hit is None:
+            return StreamingResponse(chunks, media_type=media, headers=headers)
+    if request.headers.get("if-none-match") == hit.etag:
+        return Response(status_code=304, headers={"ETag": hit.etag})
+    return hit.response(request.headers.get("accept-encoding", ""), headers)
 
 
 def visit_summary(conn: Connection, visit_id: int) -> VisitSummary:
