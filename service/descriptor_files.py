@@ -138,8 +138,18 @@ class LoadedDescriptors:
     version: str
 
 
+class DescriptorFilesMissing(RuntimeError):
+    """The database names a descriptor version whose files are not under the data directory."""
+
+
 def load_version(data_dir: Path, rel: str, version: str) -> LoadedDescriptors:
     base = data_dir / rel
-    return LoadedDescriptors(
-        np.load(base / "vectors.npy", mmap_mode="r"), np.load(base / "view_ids.npy"), version
-    )
+    try:
+        return LoadedDescriptors(
+            np.load(base / "vectors.npy", mmap_mode="r"), np.load(base / "view_ids.npy"), version
+        )
+    except FileNotFoundError:
+        raise DescriptorFilesMissing(
+            f"descriptor files of version {version} are missing under {data_dir} (is BENTHIC_DATA_DIR the "
+            "directory they were uploaded to?); upload the descriptors again"
+        ) from None

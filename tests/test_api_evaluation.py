@@ -311,3 +311,22 @@ def test_recall_and_links_are_cached_per_data_generation(client: httpx.Client, p
         ).status_code
         == 304
     )
+
+
+def test_missing_descriptor_files_are_a_clear_409(client: httpx.Client, pair: dict, tmp_path_factory) -> None:  # type: ignore[no-untyped-def]
+    import shutil
+
+    from service.settings import get_settings
+
+    dbv, qv = pair["visits"][0], pair["visits"][2]
+    names = [v["image"] for v in pair["views"][2]]
+    assert upload(client, qv, "fragile", pair["desc"][2], names).status_code == 201
+    assert (
+        upload(client, dbv, "fragile", pair["desc"][0], [v["image"] for v in pair["views"][0]]).status_code
+        == 201
+    )
+    shutil.rmtree(
+        get_settings().resolved_data_dir / "descriptors" / f"site{pair['site']}" / f"visit{qv}" / "fragile"
+    )
+    r = client.get(f"/v1/visit-pairs/{qv}/{dbv}/recall", params={"model": "fragile"})
+    assert r.status_code == 409 and "missing" in r.json()["detail"]

@@ -11,6 +11,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy.exc import IntegrityError
 
 from service.db.sites import NotFound
+from service.descriptor_files import DescriptorFilesMissing
 from service.views_table import ViewInputError
 
 
@@ -68,6 +69,10 @@ def install_error_handlers(app: FastAPI) -> None:
         return JSONResponse(
             {"detail": describe_validation_errors(list(exc.errors()), exc.body)}, status_code=422
         )
+
+    @app.exception_handler(DescriptorFilesMissing)
+    async def _files_missing(_: Request, exc: DescriptorFilesMissing) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=409)
 
     @app.exception_handler(IntegrityError)
     async def _integrity(_: Request, exc: IntegrityError) -> JSONResponse:

@@ -150,4 +150,5 @@ def delete_site(site_id: int, engine: EngineDep) -> None:
         conn.execute(text("DELETE FROM views WHERE site_id = :s"), {"s": site_id})
         conn.execute(text("DELETE FROM visits WHERE site_id = :s"), {"s": site_id})
         conn.execute(text("DELETE FROM sites WHERE id = :s"), {"s": site_id})
-    shutil.rmtree(get_settings().resolved_data_dir / "descriptors" / f"site{site_id}", ignore_errors=True)
+    for kind in ("descriptors", "range_maps"):
+        shutil.rmtree(get_settings().resolved_data_dir / kind / f"site{site_id}", ignore_errors=True)

@@ -1,0 +1,49 @@
+"""`make bench`: every benchmark in one run, output also written to bench/out/latest.txt."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+BENCHES = [
+    ("IoU kernel vs Shapely", ["bench_iou_kernel.py"]),
+    ("linking a paper-size pair vs naive PostGIS and Shapely", ["bench_linking.py"]),
+    ("whole simulated dataset through the API", ["bench_dataset.py"]),
+    ("ingest of 20,000 ACFR rows", ["bench_ingest.py"]),
+    ("recall vs bare FAISS (8,448-D)", ["bench_recall.py"]),
+    ("serving: links and 32 concurrent clients", ["bench_serving.py"]),
+    ("scaling of linking with visit size", ["bench_scaling.py"]),
+]
+
+
+def main() -> int:
+    out_dir = HERE / "out"
+    out_dir.mkdir(exist_ok=True)
+    log = (out_dir / "latest.txt").open("w")
+    failed = []
+    for title, args in BENCHES:
+        header = f"\n===== {title} ({' '.join(args)}) =====\n"
+        print(header, flush=True)
+        log.write(header)
+        proc = subprocess.Popen(
+            [sys.executable, str(HERE / args[0]), *args[1:]],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=HERE.parent,
+        )
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            sys.stdout.write(line)
+            log.write(line)
+        if proc.wait() != 0:
+            failed.append(title)
+    log.close()
+    print(f"\nwrote {out_dir / 'latest.txt'}" + (f"; failed: {', '.join(failed)}" if failed else ""))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
