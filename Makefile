@@ -1,5 +1,4 @@
 # The README's two commands: `make demo` and `make test`. Both set themselves up.
-PYTHON ?= $(shell command -v python3.12 || command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
@@ -8,9 +7,9 @@ STAMP := $(VENV)/.installed
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml scripts/install-postgis.sh
+$(STAMP): pyproject.toml scripts/install-postgis.sh scripts/bootstrap-venv.sh
 	bash scripts/install-postgis.sh
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	bash scripts/bootstrap-venv.sh $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	touch $(STAMP)
