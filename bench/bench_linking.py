@@ -26,13 +26,10 @@ from sqlalchemy import text
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.common import Row, engine, fresh_database, machine, print_rows
+from bench.common import Row, engine, fresh_database, machine, print_rows, store_simulated_site
 from service.db.copy_binary import copy_fixed_width
-from service.db.footprints import load_footprints, replace_footprints
+from service.db.footprints import load_footprints
 from service.db.links import compute_pair_links, ordered
-from service.db.sites import ensure_site_frame
-from service.db.views import load_views, upsert_views
-from service.geometry.footprints import footprints_for_views
 from service.simulation.survey import PAPER_SITES, simulate_site
 
 
@@ -42,48 +39,21 @@ def load_pair(url: str, scale: float) -> tuple[int, int, int]:
         spec.kind,
         seed=4,
         years=spec.years[:2],
-        views_per_visit=[round(v * scale) for v in spec.views[:2]],
         lat0=spec.lat,
         lon0=spec.lon,
+        views_per_visit=[round(v * scale) for v in spec.views[:2]],
         altitudes=spec.altitudes[:2],
         base_depth_m=spec.base_depth_m,
         terrain_params=dict(spec.terrain_params),
+        grid_sides_m=[spec.grid_sides[0] * 35.0 if spec.grid_sides[0] else None, None]
+        if spec.grid_sides
+        else None,
         name="bench-boulders",
     )
     eng = engine(url)
-    with eng.begin() as conn:
-        site_id = conn.execute(text("INSERT INTO sites (name) VALUES ('bench') RETURNING id")).scalar_one()
-        frame = ensure_site_frame(conn, site_id, spec.lat, spec.lon)
-        ids = []
-        c = sim.camera
-        for visit in sim.visits:
-            vid = conn.execute(
-                text(
-                    "INSERT INTO visits (site_id, name, date, camera_width, camera_height, fx, fy, cx, cy, r_vc, t_vc) "
-                    "VALUES (:s, :n, :d, :w, :h, :fx, :fy, :cx, :cy, :r, :t) RETURNING id"
-                ),
-                {
-                    "s": site_id,
-                    "n": visit.name,
-                    "d": visit.date,
-                    "w": c.width,
-                    "h": c.height,
-                    "fx": c.fx,
-                    "fy": c.fy,
-                    "cx": c.cx,
-                    "cy": c.cy,
-                    "r": sim.extrinsics.rotation.ravel().tolist(),
-                    "t": sim.extrinsics.translation.tolist(),
-                },
-            ).scalar_one()
-            upsert_views(conn, site_id, vid, visit.views, frame)
-            stored = load_views(conn, vid)
-            batch = footprints_for_views(stored.table, sim.camera, sim.extrinsics, frame)
-            replace_footprints(conn, site_id, vid, stored.ids, batch)
-            ids.append(vid)
-        conn.execute(text("ANALYZE"))
+    site_id, (d, q) = store_simulated_site(eng, sim)
     eng.dispose()
-    return site_id, ids[0], ids[1]
+    return site_id, d, q
 
 
 NAIVE_SQL = """

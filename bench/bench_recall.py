@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.common import Row, api_server, fresh_database, machine, print_rows
+from bench.common import Row, api_server, fresh_database, ingest_through_api, machine, print_rows
 from service.api_client import BenthicClient
 from service.simulation.descriptors import describe_visit
 from service.simulation.survey import PAPER_SITES, simulate_site
@@ -58,13 +58,7 @@ def main() -> None:
     desc = [lift(describe_visit(sim, k, "strong-vit"), args.dim, 7) for k in range(2)]
     url = fresh_database("benthic_bench_recall")
     with tempfile.TemporaryDirectory() as data, api_server(url, data) as base, BenthicClient(base) as api:
-        site = api.fresh_site(sim.name)
-        ids = []
-        for k, visit in enumerate(sim.visits):
-            v = api.ensure_visit(site["id"], visit.name, visit.date, sim.camera, sim.extrinsics)
-            api.wait_job(api.post_views(v["id"], visit.views)["job_id"])
-            api.put_descriptors(v["id"], "megaloc-sized", desc[k], visit.views.image)
-            ids.append(v["id"])
+        _, ids = ingest_through_api(api, sim, {"megaloc-sized": desc})
         d, q = ids
         params = {"model": "megaloc-sized", "k": "1,5,10,20"}
         t0 = time.perf_counter()

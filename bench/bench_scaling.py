@@ -17,17 +17,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sqlalchemy import text
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.bench_linking import clear_ours
-from bench.common import engine, fresh_database, machine
-from service.db.footprints import replace_footprints
+from bench.common import engine, fresh_database, machine, store_simulated_site
 from service.db.links import compute_pair_links, ordered
-from service.db.sites import ensure_site_frame
-from service.db.views import load_views, upsert_views
-from service.geometry.footprints import footprints_for_views
 from service.simulation.survey import simulate_site
 
 
@@ -44,44 +39,8 @@ def load(eng, n: int, seed: int) -> tuple[int, int, int]:  # type: ignore[no-unt
         altitudes=[2.6, 2.3],
         name=f"scale-{n}",
     )
-    with eng.begin() as conn:
-        site_id = conn.execute(
-            text("INSERT INTO sites (name) VALUES (:n) RETURNING id"), {"n": sim.name}
-        ).scalar_one()
-        frame = ensure_site_frame(conn, site_id, -41.25, 148.34)
-        ids = []
-        c = sim.camera
-        for visit in sim.visits:
-            vid = conn.execute(
-                text(
-                    "INSERT INTO visits (site_id, name, date, camera_width, camera_height, fx, fy, cx, cy, r_vc, t_vc) "
-                    "VALUES (:s, :n, :d, :w, :h, :fx, :fy, :cx, :cy, :r, :t) RETURNING id"
-                ),
-                {
-                    "s": site_id,
-                    "n": visit.name,
-                    "d": visit.date,
-                    "w": c.width,
-                    "h": c.height,
-                    "fx": c.fx,
-                    "fy": c.fy,
-                    "cx": c.cx,
-                    "cy": c.cy,
-                    "r": sim.extrinsics.rotation.ravel().tolist(),
-                    "t": sim.extrinsics.translation.tolist(),
-                },
-            ).scalar_one()
-            upsert_views(conn, site_id, vid, visit.views, frame)
-            stored = load_views(conn, vid)
-            replace_footprints(
-                conn,
-                site_id,
-                vid,
-                stored.ids,
-                footprints_for_views(stored.table, sim.camera, sim.extrinsics, frame),
-            )
-            ids.append(vid)
-    return site_id, ids[0], ids[1]
+    site_id, (a, b) = store_simulated_site(eng, sim)
+    return site_id, a, b
 
 
 def main() -> None:

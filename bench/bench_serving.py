@@ -33,7 +33,7 @@ import psycopg
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.common import Row, api_server, fresh_database, machine, print_rows
+from bench.common import Row, api_server, fresh_database, ingest_through_api, machine, print_rows
 from service.api_client import BenthicClient
 from service.db.engine import libpq_conninfo
 from service.simulation.descriptors import describe_visit
@@ -90,15 +90,9 @@ def main() -> None:
     )
     url = fresh_database("benthic_bench_serving")
     with tempfile.TemporaryDirectory() as data, api_server(url, data) as base, BenthicClient(base) as api:
-        site = api.fresh_site(sim.name)
-        ids = []
-        for k, visit in enumerate(sim.visits):
-            v = api.ensure_visit(site["id"], visit.name, visit.date, sim.camera, sim.extrinsics)
-            api.wait_job(api.post_views(v["id"], visit.views)["job_id"])
-            api.put_descriptors(
-                v["id"], "strong-vit", describe_visit(sim, k, "strong-vit"), visit.views.image
-            )
-            ids.append(v["id"])
+        site_id, ids = ingest_through_api(
+            api, sim, {"strong-vit": [describe_visit(sim, k, "strong-vit") for k in range(len(sim.visits))]}
+        )
         d, q = ids[0], ids[1]
         c = httpx.Client(base_url=base, timeout=120)
         first, status, size = timed_get(c, f"/v1/visit-pairs/{q}/{d}/links")
@@ -108,7 +102,7 @@ def main() -> None:
         csv_t = min(
             timed_get(c, f"/v1/visit-pairs/{q}/{d}/links", format="csv")[0] for _ in range(args.repeat)
         )
-        base_t = min(baseline_links(url, site["id"], d, q) for _ in range(args.repeat))
+        base_t = min(baseline_links(url, site_id, d, q) for _ in range(args.repeat))
         rows = [
             Row("psycopg query + json.dumps (a user's script)", base_t, "baseline"),
             Row("GET /links JSON, first request", first, f"{size / 1e6:.1f} MB, streamed"),

@@ -126,3 +126,67 @@ def api_server(
                 proc.wait(30)
             except subprocess.TimeoutExpired:
                 proc.kill()
+
+
+def store_simulated_site(eng: Engine, sim: object) -> tuple[int, list[int]]:
+    """A simulated site's visits, views and footprints written directly through the stores (no API):
+    for benchmarks that time one step on prepared data. Returns (site id, visit ids)."""
+    from sqlalchemy import text
+
+    from service.db.footprints import replace_footprints
+    from service.db.sites import ensure_site_frame
+    from service.db.views import load_views, upsert_views
+    from service.geometry.footprints import footprints_for_views
+
+    c = sim.camera  # type: ignore[attr-defined]
+    ext = sim.extrinsics  # type: ignore[attr-defined]
+    with eng.begin() as conn:
+        site_id = conn.execute(
+            text("INSERT INTO sites (name) VALUES (:n) RETURNING id"), {"n": sim.name}
+        ).scalar_one()  # type: ignore[attr-defined]
+        frame = ensure_site_frame(conn, site_id, sim.frame.lat0, sim.frame.lon0)  # type: ignore[attr-defined]
+        ids = []
+        for visit in sim.visits:  # type: ignore[attr-defined]
+            vid = conn.execute(
+                text(
+                    "INSERT INTO visits (site_id, name, date, camera_width, camera_height, fx, fy, cx, cy, r_vc, t_vc) "
+                    "VALUES (:s, :n, :d, :w, :h, :fx, :fy, :cx, :cy, :r, :t) RETURNING id"
+                ),
+                {
+                    "s": site_id,
+                    "n": visit.name,
+                    "d": visit.date,
+                    "w": c.width,
+                    "h": c.height,
+                    "fx": c.fx,
+                    "fy": c.fy,
+                    "cx": c.cx,
+                    "cy": c.cy,
+                    "r": ext.rotation.ravel().tolist(),
+                    "t": ext.translation.tolist(),
+                },
+            ).scalar_one()
+            upsert_views(conn, site_id, vid, visit.views, frame)
+            stored = load_views(conn, vid)
+            replace_footprints(
+                conn, site_id, vid, stored.ids, footprints_for_views(stored.table, c, ext, frame)
+            )
+            ids.append(vid)
+        conn.execute(text("ANALYZE"))
+    return site_id, ids
+
+
+def ingest_through_api(
+    api: object, sim: object, descriptors: dict[str, list] | None = None
+) -> tuple[int, list[int]]:
+    """Create the site (replacing one of that name), POST every visit's views and wait for its job,
+    then upload ``descriptors[model][visit index]``. Returns (site id, visit ids)."""
+    site = api.fresh_site(sim.name)  # type: ignore[attr-defined]
+    ids = []
+    for k, visit in enumerate(sim.visits):  # type: ignore[attr-defined]
+        v = api.ensure_visit(site["id"], visit.name, visit.date, sim.camera, sim.extrinsics)  # type: ignore[attr-defined]
+        api.wait_job(api.post_views(v["id"], visit.views)["job_id"])  # type: ignore[attr-defined]
+        for model, per_visit in (descriptors or {}).items():
+            api.put_descriptors(v["id"], model, per_visit[k], visit.views.image)  # type: ignore[attr-defined]
+        ids.append(v["id"])
+    return site["id"], ids

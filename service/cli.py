@@ -136,6 +136,16 @@ def simulate(
         console.print(f"wrote {path}")
 
 
+@app.command("stop-db")
+def stop_db() -> None:
+    """Stop the embedded PostGIS cluster under .benthic/ (it restarts on the next command)."""
+    from service.db.embedded import stop_cluster
+    from service.settings import get_settings
+
+    stopped = stop_cluster(get_settings().home)
+    console.print("embedded cluster stopped" if stopped else "embedded cluster was not running")
+
+
 @app.command("db-url")
 def db_url() -> None:
     """Print the database URL in use (starting the embedded cluster if needed)."""

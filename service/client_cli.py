@@ -22,13 +22,23 @@ def client(url: str) -> httpx.Client:
     return httpx.Client(base_url=url, timeout=600)
 
 
+def describe_detail(detail: Any) -> str:
+    """An API error's ``detail`` (text, {message, field, ...} or a list of them) as one line."""
+    if isinstance(detail, dict):
+        return str(detail.get("message", detail))
+    if isinstance(detail, list):
+        return "; ".join(describe_detail(d) for d in detail)
+    return str(detail)
+
+
 def check(r: httpx.Response) -> Any:
+    """The response's JSON (or text); on a 4xx/5xx, print the API's error and exit 1."""
     if r.status_code >= 400:
         try:
             detail = r.json().get("detail")
         except ValueError:
             detail = r.text
-        console.print(f"[red]error {r.status_code}[/]: {detail}")
+        console.print(f"[red]error {r.status_code}[/]: {describe_detail(detail)}")
         raise typer.Exit(1)
     return r.json() if "json" in r.headers.get("content-type", "") else r.text
 

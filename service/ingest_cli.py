@@ -9,10 +9,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any
 
-import httpx
 import typer
 
-from service.client_cli import DEFAULT_URL, UrlOpt, client, console, wait_for_job
+from service.client_cli import DEFAULT_URL, UrlOpt, check, client, console, wait_for_job
 
 ingest_app = typer.Typer(
     no_args_is_help=True, help="upload survey files (views of a visit) to a running server"
@@ -22,31 +21,11 @@ VisitOpt = Annotated[int, typer.Option("--visit", help="visit id")]
 FileArg = Annotated[Path, typer.Argument(help="the survey file", exists=True, dir_okay=False, readable=True)]
 
 
-def _describe(detail: Any) -> str:
-    if isinstance(detail, dict):
-        return str(detail.get("message", detail))
-    if isinstance(detail, list):
-        return "; ".join(_describe(d) for d in detail)
-    return str(detail)
-
-
-def _json_or_exit(r: httpx.Response) -> dict[str, Any]:
-    if r.status_code >= 400:
-        try:
-            detail = r.json().get("detail")
-        except ValueError:
-            detail = r.text
-        console.print(f"[red]error {r.status_code}[/]: {_describe(detail)}")
-        raise typer.Exit(1)
-    out: dict[str, Any] = r.json()
-    return out
-
-
 def upload_views_file(url: str, fmt: str, file: Path, visit: int) -> dict[str, Any]:
     """Upload, report counts and warnings, wait for the job; returns the finished job."""
     with client(url) as c:
         with file.open("rb") as fh:
-            accepted = _json_or_exit(
+            accepted = check(
                 c.post(
                     f"/v1/visits/{visit}/views",
                     params={"format": fmt},

@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 from sqlalchemy import Engine, text
 
-from service.db.jobs import create_job
-from service.db.range_data import ground_truth_is_current, set_corner_ranges
+from service.db.jobs import create_job, ground_truth_is_current
+from service.db.range_data import set_corner_ranges
 from service.db.sites import get_visit, site_frame
 from service.db.views import load_views
 from service.geometry.footprints import footprints_for_views

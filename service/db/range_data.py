@@ -61,19 +61,3 @@ def set_corner_ranges(
         },
     )
     return int(result.rowcount)
-
-
-def ground_truth_is_current(conn: Connection, visit_id: int) -> bool:
-    """True when every view of the visit has a footprint and no job of the visit is queued or running."""
-    missing = conn.execute(
-        text(
-            "SELECT count(*) FROM views v LEFT JOIN footprints f ON f.site_id = v.site_id AND f.view_id = v.id "
-            "WHERE v.visit_id = :v AND f.view_id IS NULL"
-        ),
-        {"v": visit_id},
-    ).scalar_one()
-    pending = conn.execute(
-        text("SELECT count(*) FROM jobs WHERE visit_id = :v AND status IN ('queued', 'running')"),
-        {"v": visit_id},
-    ).scalar_one()
-    return not missing and not pending

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from sqlalchemy import Engine, text
 
-from service.db.jobs import create_job
+from service.db.jobs import create_job, ground_truth_is_current
 from service.db.sites import ensure_site_frame, get_visit, site_frame
 from service.db.views import UpsertResult, upsert_views
 from service.geometry.footprints import footprints_for_views
@@ -45,18 +45,7 @@ def ingest_views(
         conn.execute(text("SELECT 1 FROM visits WHERE id = :v FOR UPDATE"), {"v": visit_id})
         frame = ensure_site_frame(conn, visit.site_id, frame.lat0, frame.lon0)
         result = upsert_views(conn, visit.site_id, visit_id, views, frame)
-        missing = conn.execute(
-            text(
-                "SELECT count(*) FROM views v LEFT JOIN footprints f ON f.site_id = v.site_id AND f.view_id = v.id "
-                "WHERE v.visit_id = :v AND f.view_id IS NULL"
-            ),
-            {"v": visit_id},
-        ).scalar_one()
-        pending = conn.execute(
-            text("SELECT count(*) FROM jobs WHERE visit_id = :v AND status IN ('queued', 'running')"),
-            {"v": visit_id},
-        ).scalar_one()
-        needs = bool(result.inserted or result.updated or missing or pending)
+        needs = bool(result.inserted or result.updated) or not ground_truth_is_current(conn, visit_id)
         job_id = create_job(
             conn,
             "process_visit",
