@@ -218,15 +218,17 @@ def test_index_cache_failed_build_not_cached() -> None:
 
 
 def test_near_ties_are_ordered_by_exact_distances() -> None:
-    # Database rows at distances from the query that differ by ~1e-9 relative: below float32
-    # resolution, so FAISS may order them either way; the result must follow float64.
+    # Six database rows whose distances to each query differ by ~1e-6 of ~130: below what float32
+    # FAISS distances resolve (their error is ~1e-5 here), so FAISS may order them either way; the
+    # result must follow float64 and carry exact distances for those rows.
     rng = np.random.default_rng(11)
     d = 64
     q = rng.standard_normal((30, d)).astype(np.float32)
     base = rng.standard_normal((1, d)).astype(np.float32)
     db = np.repeat(base, 6, axis=0)
     for j in range(6):
-        db[j, j] += np.float32(1e-3) * (j + 1) * (1 if j % 2 else -1)  # tiny, exactly representable steps
+        db[j, j] = np.nextafter(db[j, j], np.float32(np.inf) if j % 2 else np.float32(-np.inf))
+        db[j, (j + 7) % d] += np.float32(2e-6) * (j + 1)
     db = np.concatenate([db, rng.standard_normal((200, d)).astype(np.float32) * 3 + 20]).astype(np.float32)
     bd, bi = _brute(db, q, 6)
     dist, idx = top_k(db, q, 6)

@@ -200,7 +200,8 @@ def _near_tie_rows(db: np.ndarray, q: np.ndarray, idx: np.ndarray, dist: np.ndar
     p_norm2 = (np.sqrt(q_norm2)[:, None] + np.sqrt(np.maximum(dist, 0.0))) ** 2
     scale = q_norm2[:, None] + p_norm2
     tol = _NEAR_TIE * np.maximum(scale[:, 1:], scale[:, :-1])
-    gaps = np.diff(dist, axis=1)
+    with np.errstate(invalid="ignore"):  # inf - inf between padded candidates
+        gaps = np.diff(dist, axis=1)
     finite = np.isfinite(dist[:, 1:]) & np.isfinite(dist[:, :-1])
     return ((gaps <= tol) & finite).any(axis=1)
 
