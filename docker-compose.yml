@@ -31,6 +31,12 @@ services:
     depends_on:
       db:
         condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-c", "import httpx; httpx.get('http://127.0.0.1:8000/healthz').raise_for_status()"]
+      interval: 3s
+      timeout: 3s
+      retries: 40
+    restart: unless-stopped
 
   worker:
     build: .
@@ -44,7 +50,8 @@ services:
       db:
         condition: service_healthy
       api:
-        condition: service_started
+        condition: service_healthy  # the api applied the migrations
+    restart: unless-stopped
 
 volumes:
   pgdata:

@@ -67,10 +67,8 @@ def main() -> None:
         warm = min(
             _timed(lambda: api.get(f"/v1/visit-pairs/{q}/{d}/recall", **params)) for _ in range(args.repeat)
         )
-        loc = min(
-            _timed(lambda: api.get(f"/v1/visit-pairs/{q}/{d}/recall", **params, ground_truth="location"))
-            for _ in range(args.repeat)
-        )
+        loc = _timed(lambda: api.get(f"/v1/visit-pairs/{q}/{d}/recall", **params, ground_truth="location"))
+        other_k = _timed(lambda: api.get(f"/v1/visit-pairs/{q}/{d}/recall", model="megaloc-sized", k="1,2,3"))
 
     def bare() -> float:
         t = time.perf_counter()
@@ -88,8 +86,9 @@ def main() -> None:
     rows = [
         Row("bare FAISS IndexFlatL2 add + search(k=20)", bare_t, "in-process, arrays in memory"),
         Row("GET /recall, first request (cold)", cold, "load, index, search, exact re-rank, metrics, HTTP"),
-        Row("GET /recall, repeated (cached ranking)", warm, "footprint ground truth"),
-        Row("GET /recall, location ground truth (cached)", loc, "KD-tree links + metrics"),
+        Row("GET /recall, repeated", warm, "cached answer (ETag)"),
+        Row("GET /recall, location ground truth, first", loc, "ranking reused; KD-tree links + metrics"),
+        Row("GET /recall, other K, first", other_k, "ranking reused; metrics only"),
     ]
     print_rows("Recall@K of one paper-size visit pair", rows, rows[0].name)
     print(f"cold recall / bare FAISS: {cold / bare_t:.2f}×  (target ≤ 1.5×)")
