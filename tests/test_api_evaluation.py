@@ -330,3 +330,15 @@ def test_missing_descriptor_files_are_a_clear_409(client: httpx.Client, pair: di
     )
     r = client.get(f"/v1/visit-pairs/{qv}/{dbv}/recall", params={"model": "fragile"})
     assert r.status_code == 409 and "missing" in r.json()["detail"]
+
+
+def test_image_names_may_come_as_a_plain_form_field(client: httpx.Client, pair: dict) -> None:
+    vid = pair["visits"][0]
+    names = [v["image"] for v in pair["views"][0]]
+    r = client.put(
+        f"/v1/visits/{vid}/descriptors/as-field",
+        files={"descriptors": ("d.npy", npy(pair["desc"][0]), "application/octet-stream")},
+        data={"images": "\n".join(names)},
+    )
+    assert r.status_code == 201, r.text
+    assert r.json()["count"] == len(names)

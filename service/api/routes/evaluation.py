@@ -141,7 +141,9 @@ async def put_descriptors(visit_id: int, model: str, request: Request, engine: E
         raise ApiError(422, {"field": exc.field, "message": str(exc)}) from None
     if not request.headers.get("content-type", "").startswith("multipart/form-data"):
         raise ApiError(415, "send multipart/form-data with parts 'descriptors' (.npy) and 'images' (text)")
-    form = await request.form(max_files=4, max_fields=8)
+    form = await request.form(
+        max_files=4, max_fields=8, max_part_size=64 * 1024 * 1024
+    )  # names may be a field
     try:
         desc = form.get("descriptors")
         if desc is None or isinstance(desc, str):
