@@ -240,6 +240,13 @@ def test_other_bad_requests(client: httpx.Client, survey: dict, db_url: str) -> 
         == 422
     )
     assert client.get("/v1/jobs/987654").status_code == 404
+    for path, code in (
+        ("/v1/jobs?site_id=10569042350", 422),
+        ("/v1/jobs?limit=0", 422),
+        ("/v1/visits/99999999999", 404),
+    ):
+        r = client.get(path)
+        assert r.status_code == code, (path, r.text)
     assert counts(db_url) == before
 
 

@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import AsyncIterator
+from typing import Any
 
 from fastapi import FastAPI
 
@@ -55,9 +56,30 @@ def create_app(
     install_error_handlers(app)
     for module in (sites, visits, jobs, links, evaluation, thresholds, range_data):
         app.include_router(module.router)
+    _document_extra_schemas(app)
 
     @app.get("/healthz", tags=["meta"])
     def healthz() -> dict[str, str]:
         return {"status": "ok"}
 
     return app
+
+
+def _document_extra_schemas(app: FastAPI) -> None:
+    """Bodies declared through ``openapi_extra`` (read by hand, e.g. JSON or multipart on one path)
+    reference schemas FastAPI does not list; add them to the document's components."""
+    from fastapi.openapi.utils import get_openapi
+
+    from service.api.schemas import ViewsIn
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            doc = get_openapi(title=app.title, version=app.version, summary=app.summary, routes=app.routes)
+            extra = ViewsIn.model_json_schema(ref_template="#/components/schemas/{model}")
+            schemas = doc.setdefault("components", {}).setdefault("schemas", {})
+            schemas.update(extra.pop("$defs", {}))
+            schemas.setdefault("ViewsIn", extra)
+            app.openapi_schema = doc
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]

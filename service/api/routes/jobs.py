@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Annotated
+
+from fastapi import APIRouter, Query
 from sqlalchemy import text
 
 from service.api.dependencies import EngineDep
@@ -24,7 +26,9 @@ def job_status(job_id: int, engine: EngineDep) -> JobOut:
 
 
 @router.get("/jobs", response_model=list[JobOut])
-def list_jobs(engine: EngineDep, site_id: int | None = None, limit: int = 100) -> list[JobOut]:
+def list_jobs(
+    engine: EngineDep, site_id: int | None = None, limit: Annotated[int, Query(ge=1, le=1000)] = 100
+) -> list[JobOut]:
     with engine.connect() as conn:
         ids = (
             conn.execute(

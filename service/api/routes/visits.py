@@ -28,9 +28,7 @@ _VIEWS_BODY = {
     "requestBody": {
         "required": True,
         "content": {
-            "application/json": {
-                "schema": ViewsIn.model_json_schema(ref_template="#/components/schemas/{model}")
-            },
+            "application/json": {"schema": {"$ref": "#/components/schemas/ViewsIn"}},
             "multipart/form-data": {
                 "schema": {
                     "type": "object",
