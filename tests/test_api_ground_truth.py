@@ -321,3 +321,31 @@ def test_visit_coverage_is_the_union_of_footprints(client: httpx.Client, survey:
     )
     assert 0.3 * m2 < feat["properties"]["area_m2"] < m2  # overlapping footprints: union < sum
     assert client.get("/v1/visits/999999/coverage").status_code == 404
+
+
+def test_footprints_in_a_box_and_the_site_visit_pairs(client: httpx.Client, survey: dict) -> None:
+    vid = survey["visits"][0]
+    every = footprints(client, vid)
+    union = shapely.union_all(list(every.values()))
+    x0, y0, x1, y1 = union.bounds
+    box = (x0, y0, (x0 + x1) / 2, (y0 + y1) / 2)  # the south-west quarter
+    got = client.get(f"/v1/visits/{vid}/footprints", params={"bbox": ",".join(map(repr, box))}).json()
+    names = {f["properties"]["image"] for f in got["features"]}
+    want = {n for n, p in every.items() if shapely.intersects(p, shapely.box(*box))}
+    assert names == want and 0 < len(names) < len(every)
+    for bad in ("1,2,3", "a,b,c,d", "10,10,5,5", "0,0,200,1"):
+        r = client.get(f"/v1/visits/{vid}/footprints", params={"bbox": bad})
+        assert r.status_code == 422 and "bbox" in r.text
+    pairs = client.get(f"/v1/sites/{survey['site']}/visit-pairs").json()
+    first = next(
+        p
+        for p in pairs
+        if p["db_visit_id"] == survey["visits"][0] and p["query_visit_id"] == survey["visits"][1]
+    )
+    assert (
+        first["links_stored"]
+        == client.get(
+            f"/v1/visit-pairs/{survey['visits'][1]}/{survey['visits'][0]}/links", params={"min_iou": 0}
+        ).json()["count"]
+    )
+    assert all(p["revisit_years"] > 0 for p in pairs)

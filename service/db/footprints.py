@@ -102,14 +102,22 @@ def load_footprints(conn: Connection, visit_id: int) -> StoredFootprints:
     )
 
 
-def footprint_feature_rows(conn: Connection, visit_id: int) -> list:  # type: ignore[type-arg]
+def footprint_feature_rows(
+    conn: Connection, visit_id: int, bbox: tuple[float, float, float, float] | None = None
+) -> list:  # type: ignore[type-arg]
+    """Footprint rows for GeoJSON, optionally only those intersecting a lon/lat box (GiST-assisted)."""
+    where = "f.visit_id = :v"
+    params: dict[str, object] = {"v": visit_id}
+    if bbox is not None:
+        where += " AND ST_Intersects(f.geom, ST_MakeEnvelope(:x0, :y0, :x1, :y1, 4326))"
+        params.update(x0=bbox[0], y0=bbox[1], x1=bbox[2], y1=bbox[3])
     return list(
         conn.execute(
             text(
                 "SELECT v.image, v.altitude, f.area_m2, f.width_m, f.range_source, ST_AsGeoJSON(f.geom, 15) AS geojson "
-                "FROM footprints f JOIN views v ON v.site_id = f.site_id AND v.id = f.view_id "
-                "WHERE f.visit_id = :v ORDER BY v.id"
+                f"FROM footprints f JOIN views v ON v.site_id = f.site_id AND v.id = f.view_id WHERE {where} "
+                "ORDER BY v.id"
             ),
-            {"v": visit_id},
+            params,
         ).all()
     )

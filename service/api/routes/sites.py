@@ -152,3 +152,41 @@ def delete_site(site_id: int, engine: EngineDep) -> None:
         conn.execute(text("DELETE FROM sites WHERE id = :s"), {"s": site_id})
     for kind in ("descriptors", "range_maps"):
         shutil.rmtree(get_settings().resolved_data_dir / kind / f"site{site_id}", ignore_errors=True)
+
+
+@router.get("/sites/{site_id}/visit-pairs")
+def list_visit_pairs(site_id: int, engine: EngineDep) -> list[dict[str, object]]:
+    """Every temporal pair of the site (query after database) with its stored links' state."""
+    with engine.connect() as conn:
+        _site_out(conn, site_id)
+        visits = conn.execute(
+            text("SELECT id, name, date FROM visits WHERE site_id = :s ORDER BY date, id"), {"s": site_id}
+        ).all()
+        state = {
+            (r.visit_a, r.visit_b): r
+            for r in conn.execute(
+                text(
+                    "SELECT visit_a, visit_b, n_links, stored_min_iou, computed_at FROM link_pairs WHERE site_id = :s"
+                ),
+                {"s": site_id},
+            ).all()
+        }
+    out: list[dict[str, object]] = []
+    for d in visits:
+        for q in visits:
+            if d.date >= q.date:
+                continue
+            st = state.get((min(q.id, d.id), max(q.id, d.id)))
+            out.append(
+                {
+                    "query_visit_id": q.id,
+                    "db_visit_id": d.id,
+                    "query_visit": q.name,
+                    "db_visit": d.name,
+                    "revisit_years": (q.date - d.date).days / 365.25,
+                    "links_stored": None if st is None else st.n_links,
+                    "stored_min_iou": None if st is None else st.stored_min_iou,
+                    "computed_at": None if st is None else st.computed_at.isoformat(),
+                }
+            )
+    return out

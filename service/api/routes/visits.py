@@ -47,6 +47,27 @@ _VIEWS_BODY = {
 }
 
 
+def parse_bbox(bbox: str | None) -> tuple[float, float, float, float] | None:
+    if bbox is None:
+        return None
+    try:
+        x0, y0, x1, y1 = (float(v) for v in bbox.split(","))
+    except ValueError:
+        raise ApiError(
+            422, {"field": "bbox", "message": "bbox is four numbers: min_lon,min_lat,max_lon,max_lat"}
+        ) from None
+    ok = all(np.isfinite([x0, y0, x1, y1])) and -180 <= x0 < x1 <= 180 and -90 <= y0 < y1 <= 90
+    if not ok:
+        raise ApiError(
+            422,
+            {
+                "field": "bbox",
+                "message": "bbox needs -180 <= min_lon < max_lon <= 180 and -90 <= min_lat < max_lat <= 90",
+            },
+        )
+    return x0, y0, x1, y1
+
+
 def table_from_payload(payload: ViewsIn) -> ViewTable:
     views = payload.views
     f = lambda name: np.array([getattr(v, name) for v in views], dtype=np.float64)  # noqa: E731
@@ -138,11 +159,18 @@ def _check_visit(engine: Any, visit_id: int) -> None:
 
 
 @router.get("/visits/{visit_id}/footprints", responses={200: {"content": {"application/geo+json": {}}}})
-def get_footprints(visit_id: int, engine: EngineDep) -> Response:
+def get_footprints(
+    visit_id: int,
+    engine: EngineDep,
+    bbox: Annotated[
+        str | None, Query(description="min_lon,min_lat,max_lon,max_lat: only footprints meeting this box")
+    ] = None,
+) -> Response:
     """Footprints as a GeoJSON FeatureCollection (WGS84; properties image, altitude, area_m2, width_m)."""
+    box = parse_bbox(bbox)
     with engine.connect() as conn:
         visit = get_visit(conn, visit_id)
-        rows = footprint_feature_rows(conn, visit_id)
+        rows = footprint_feature_rows(conn, visit_id, box)
     parts = [
         '{"type":"Feature","geometry":'
         + r.geojson
