@@ -58,6 +58,60 @@ class VisitSummary:
         return self.width_sum_m / self.widths if self.widths else None
 
 
+@dataclass
+class LinkSummary:
+    """The link-derived numbers of one direction of a pair at one min_iou."""
+
+    links: int
+    valid_queries: int
+    p95_m: float | None
+
+
+def link_summary(link_query_index: np.ndarray, link_distance_m: np.ndarray) -> LinkSummary:
+    n = len(link_query_index)
+    return LinkSummary(
+        n, len(np.unique(link_query_index)), float(np.percentile(link_distance_m, 95)) if n else None
+    )
+
+
+@dataclass
+class CoverageOverlap:
+    query_m2: float
+    db_m2: float
+    intersection_m2: float
+
+
+def coverage_overlap(query_coverage: shapely.Geometry, db_coverage: shapely.Geometry) -> CoverageOverlap:
+    return CoverageOverlap(
+        float(query_coverage.area),
+        float(db_coverage.area),
+        float(shapely.intersection(query_coverage, db_coverage).area),
+    )
+
+
+def assemble(
+    query: VisitSummary, db: VisitSummary, links: LinkSummary, cov: CoverageOverlap, min_iou: float
+) -> VisitPairStats:
+    n_widths = query.widths + db.widths
+    return VisitPairStats(
+        db_views=db.views,
+        query_views=query.views,
+        avg_db_altitude_m=db.avg_altitude_m,
+        avg_query_altitude_m=query.avg_altitude_m,
+        query_coverage_overlap=cov.intersection_m2 / cov.query_m2 if cov.query_m2 > 0 else None,
+        query_coverage_m2=cov.query_m2,
+        db_coverage_m2=cov.db_m2,
+        links=links.links,
+        valid_queries=links.valid_queries,
+        alq=links.links / links.valid_queries if links.valid_queries else None,
+        avg_footprint_width_m=(query.width_sum_m + db.width_sum_m) / n_widths if n_widths else None,
+        avg_query_footprint_width_m=query.avg_width_m,
+        avg_db_footprint_width_m=db.avg_width_m,
+        location_distance_p95_m=links.p95_m,
+        min_iou=min_iou,
+    )
+
+
 def visit_pair_stats(
     query: VisitSummary,
     db: VisitSummary,
@@ -68,25 +122,10 @@ def visit_pair_stats(
     min_iou: float,
 ) -> VisitPairStats:
     """Coverages are metric (site frame); links are the pair's links above ``min_iou``."""
-    q_area = float(query_coverage.area)
-    overlap = float(shapely.intersection(query_coverage, db_coverage).area) / q_area if q_area > 0 else None
-    valid = len(np.unique(link_query_index))
-    n_links = len(link_query_index)
-    n_widths = query.widths + db.widths
-    return VisitPairStats(
-        db_views=db.views,
-        query_views=query.views,
-        avg_db_altitude_m=db.avg_altitude_m,
-        avg_query_altitude_m=query.avg_altitude_m,
-        query_coverage_overlap=overlap,
-        query_coverage_m2=q_area,
-        db_coverage_m2=float(db_coverage.area),
-        links=n_links,
-        valid_queries=valid,
-        alq=n_links / valid if valid else None,
-        avg_footprint_width_m=(query.width_sum_m + db.width_sum_m) / n_widths if n_widths else None,
-        avg_query_footprint_width_m=query.avg_width_m,
-        avg_db_footprint_width_m=db.avg_width_m,
-        location_distance_p95_m=float(np.percentile(link_distance_m, 95)) if n_links else None,
-        min_iou=min_iou,
+    return assemble(
+        query,
+        db,
+        link_summary(link_query_index, link_distance_m),
+        coverage_overlap(query_coverage, db_coverage),
+        min_iou,
     )

@@ -349,3 +349,24 @@ def test_footprints_in_a_box_and_the_site_visit_pairs(client: httpx.Client, surv
         ).json()["count"]
     )
     assert all(p["revisit_years"] > 0 for p in pairs)
+
+
+def test_stored_statistics_equal_those_computed_on_request(
+    client: httpx.Client, survey: dict, db_url: str
+) -> None:
+    old, new = survey["visits"]
+    eng = create_engine(db_url)
+    with eng.connect() as c:
+        summary = c.execute(
+            text("SELECT summary FROM link_pairs WHERE visit_a = :a AND visit_b = :b"),
+            {"a": min(old, new), "b": max(old, new)},
+        ).scalar_one()
+    eng.dispose()
+    assert summary["min_iou"] == 0.07 and summary["a_as_query"]["links"] > 0  # the job stored its summary
+    for q, d in ((new, old), (old, new)):
+        stored = client.get(f"/v1/visit-pairs/{q}/{d}/stats").json()  # default 0.07: the job's summary
+        computed = client.get(f"/v1/visit-pairs/{q}/{d}/stats", params={"min_iou": 0.0700000001}).json()
+        assert stored["min_iou"] == 0.07
+        for key, value in stored.items():
+            if key != "min_iou" and value is not None:
+                assert computed[key] == pytest.approx(value, rel=1e-9), key

@@ -11,6 +11,7 @@ from sqlalchemy import Connection, text
 from service.db.copy_binary import (
     bytes_column,
     copy_binary,
+    fetch_fixed_width,
     float8_array_column,
     float8_column,
     int_column,
@@ -62,44 +63,41 @@ class StoredFootprints:
     north: np.ndarray  # camera positions in the site frame
     east: np.ndarray
     altitude: np.ndarray
-    image: list[str]
 
     def __len__(self) -> int:
         return len(self.view_ids)
 
 
 def load_footprints(conn: Connection, visit_id: int) -> StoredFootprints:
-    rows = conn.execute(
-        text(
-            "SELECT f.view_id, ST_AsBinary(f.geom) AS wkb, f.area_m2, f.width_m, v.north, v.east, v.altitude, v.image "
-            "FROM footprints f JOIN views v ON v.site_id = f.site_id AND v.id = f.view_id "
-            "WHERE f.visit_id = :v ORDER BY f.view_id"
-        ),
-        {"v": visit_id},
-    ).all()
-    n = len(rows)
-    if n == 0:
-        empty = np.zeros(0)
-        return StoredFootprints(
-            np.zeros(0, np.int64), np.zeros((0, 4, 2)), empty, empty, empty, empty, empty, []
-        )
-    polys = shapely.from_wkb([bytes(r.wkb) for r in rows])
-    coords, index = shapely.get_coordinates(shapely.get_exterior_ring(polys), return_index=True)
-    counts = np.bincount(index, minlength=n)
-    if not np.all(counts == 5):
-        raise ValueError("stored footprints must be quadrilaterals")
-    corners = coords.reshape(n, 5, 2)[:, :4, :]
-    f = lambda name: np.array([np.nan if getattr(r, name) is None else getattr(r, name) for r in rows])  # noqa: E731
-    return StoredFootprints(
-        np.array([r.view_id for r in rows], dtype=np.int64),
-        corners,
-        f("area_m2"),
-        f("width_m"),
-        f("north"),
-        f("east"),
-        f("altitude"),
-        [r.image for r in rows],
+    """A visit's footprints as arrays, sorted by view id; one bytea of fixed-width rows from the server."""
+    corner_cols = [
+        (f"ST_{axis}(ST_PointN(ST_ExteriorRing(r.geom), {k}))", "float8")
+        for k in range(1, 5)
+        for axis in ("X", "Y")
+    ]
+    rows = fetch_fixed_width(
+        conn,
+        "SELECT f.view_id, f.geom, f.area_m2, f.width_m, v.north, v.east, "
+        "coalesce(v.altitude, 'NaN'::float8) AS altitude, ST_NPoints(f.geom) AS npoints "
+        "FROM footprints f JOIN views v ON v.site_id = f.site_id AND v.id = f.view_id "
+        "WHERE f.visit_id = %s ORDER BY f.view_id",
+        (visit_id,),
+        [
+            ("r.view_id", "int8"),
+            ("r.area_m2", "float8"),
+            ("r.width_m", "float8"),
+            ("r.north", "float8"),
+            ("r.east", "float8"),
+            ("r.altitude", "float8"),
+            ("r.npoints", "int4"),
+            *corner_cols,
+        ],
     )
+    if len(rows) and not np.all(rows["c6"] == 5):
+        raise ValueError("stored footprints must be quadrilaterals")
+    corners = np.stack([rows[f"c{7 + i}"] for i in range(8)], axis=1).astype(np.float64).reshape(-1, 4, 2)
+    f = lambda i: rows[f"c{i}"].astype(np.float64)  # noqa: E731
+    return StoredFootprints(rows["c0"].astype(np.int64), corners, f(1), f(2), f(3), f(4), f(5))
 
 
 def footprint_feature_rows(

@@ -10,16 +10,19 @@ stored once per unordered visit pair (``visit_a < visit_b``) and served in eithe
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import shapely
 from sqlalchemy import Connection, text
 
 from service.db.copy_binary import copy_fixed_width, fetch_fixed_width
+from service.db.coverage import load_coverage
 from service.db.footprints import StoredFootprints, load_footprints
 from service.geometry.polygon_iou import pair_iou
 from service.settings import get_settings
+from service.visit_pair_stats import coverage_overlap, link_summary
 
 
 def ordered(visit_x: int, visit_y: int) -> tuple[int, int]:
@@ -108,13 +111,41 @@ def compute_pair_links(conn: Connection, site_id: int, visit_x: int, visit_y: in
     )
     conn.execute(
         text(
-            "INSERT INTO link_pairs (site_id, visit_a, visit_b, n_links, stored_min_iou) VALUES (:s, :a, :b, :n, :m) "
+            "INSERT INTO link_pairs (site_id, visit_a, visit_b, n_links, stored_min_iou, summary) "
+            "VALUES (:s, :a, :b, :n, :m, CAST(:j AS jsonb)) "
             "ON CONFLICT (site_id, visit_a, visit_b) DO UPDATE SET n_links = EXCLUDED.n_links, "
-            "stored_min_iou = EXCLUDED.stored_min_iou, computed_at = now()"
+            "stored_min_iou = EXCLUDED.stored_min_iou, summary = EXCLUDED.summary, computed_at = now()"
         ),
-        {"s": site_id, "a": va, "b": vb, "n": len(view_a), "m": min_iou},
+        {
+            "s": site_id,
+            "a": va,
+            "b": vb,
+            "n": len(view_a),
+            "m": min_iou,
+            "j": json.dumps(pair_summary(conn, va, vb, links, min_iou)),
+        },
     )
     return len(view_a)
+
+
+def pair_summary(conn: Connection, va: int, vb: int, links: PairLinks, stored_min_iou: float) -> dict | None:  # type: ignore[type-arg]
+    """The statistics' link and coverage parts at the default min_iou, for both directions."""
+    tau = get_settings().default_min_iou
+    cov_a, cov_b = load_coverage(conn, va), load_coverage(conn, vb)
+    if tau < stored_min_iou or cov_a is None or cov_b is None:
+        return None
+    keep = links.iou > tau
+    overlap = coverage_overlap(cov_a, cov_b)
+    return {
+        "min_iou": tau,
+        "a_as_query": asdict(link_summary(links.ia[keep], links.distance_m[keep])),
+        "b_as_query": asdict(link_summary(links.ib[keep], links.distance_m[keep])),
+        "coverage": {
+            "a_m2": overlap.query_m2,
+            "b_m2": overlap.db_m2,
+            "intersection_m2": overlap.intersection_m2,
+        },
+    }
 
 
 @dataclass

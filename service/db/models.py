@@ -125,6 +125,7 @@ class LinkPair(Base):
     visit_b: Mapped[int] = mapped_column(Integer, primary_key=True)
     n_links: Mapped[int] = mapped_column(Integer)
     stored_min_iou: Mapped[float] = mapped_column(Float)
+    summary: Mapped[dict | None] = mapped_column(JSONB)  # stats parts at the default min_iou
     computed_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
 
 

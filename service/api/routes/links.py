@@ -21,7 +21,14 @@ from service.db.coverage import load_coverage
 from service.db.footprints import load_footprints
 from service.db.sites import get_visit, site_frame
 from service.geometry.geodesy import LocalFrame
-from service.visit_pair_stats import VisitSummary, coverage, visit_pair_stats
+from service.visit_pair_stats import (
+    CoverageOverlap,
+    LinkSummary,
+    VisitSummary,
+    assemble,
+    coverage,
+    visit_pair_stats,
+)
 
 router = APIRouter(prefix="/v1", tags=["links"])
 
@@ -185,18 +192,41 @@ def visit_coverage(conn: Connection, visit_id: int, frame: LocalFrame | None) ->
 
 def pair_stats(conn: Connection, query_visit_id: int, db_visit_id: int, min_iou: float) -> StatsOut:
     site_id = check_pair(conn, query_visit_id, db_visit_id)
-    frame = site_frame(conn, site_id)
-    links = link_store.load_links(conn, site_id, query_visit_id, db_visit_id, min_iou)
-    stats = visit_pair_stats(
-        visit_summary(conn, query_visit_id),
-        visit_summary(conn, db_visit_id),
-        visit_coverage(conn, query_visit_id, frame),
-        visit_coverage(conn, db_visit_id, frame),
-        links.query_view,
-        links.distance_m,
-        min_iou,
-    )
+    query, db = visit_summary(conn, query_visit_id), visit_summary(conn, db_visit_id)
+    stored = stored_parts(conn, site_id, query_visit_id, db_visit_id, min_iou)
+    if stored is not None:  # the linking job computed them at this threshold
+        stats = assemble(query, db, *stored, min_iou)
+    else:
+        frame = site_frame(conn, site_id)
+        links = link_store.load_links(conn, site_id, query_visit_id, db_visit_id, min_iou)
+        stats = visit_pair_stats(
+            query,
+            db,
+            visit_coverage(conn, query_visit_id, frame),
+            visit_coverage(conn, db_visit_id, frame),
+            links.query_view,
+            links.distance_m,
+            min_iou,
+        )
     return StatsOut(query_visit_id=query_visit_id, db_visit_id=db_visit_id, **stats.as_dict())
+
+
+def stored_parts(
+    conn: Connection, site_id: int, query_visit_id: int, db_visit_id: int, min_iou: float
+) -> tuple[LinkSummary, CoverageOverlap] | None:
+    """The pair summary stored by the linking job, oriented query → database, if it is for ``min_iou``."""
+    va, vb = link_store.ordered(query_visit_id, db_visit_id)
+    summary = conn.execute(
+        text("SELECT summary FROM link_pairs WHERE site_id = :s AND visit_a = :a AND visit_b = :b"),
+        {"s": site_id, "a": va, "b": vb},
+    ).scalar()
+    if not summary or summary.get("min_iou") != min_iou:
+        return None
+    a_is_query = query_visit_id == va
+    c = summary["coverage"]
+    links = LinkSummary(**summary["a_as_query" if a_is_query else "b_as_query"])
+    q_m2, d_m2 = (c["a_m2"], c["b_m2"]) if a_is_query else (c["b_m2"], c["a_m2"])
+    return links, CoverageOverlap(q_m2, d_m2, c["intersection_m2"])
 
 
 @router.get("/visit-pairs/{query_visit_id}/{db_visit_id}/stats", response_model=StatsOut)
