@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -35,7 +34,7 @@ from sqlalchemy.orm import Session
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from bench.common import Row, engine, fresh_database, machine, print_rows  # noqa: E402
+from bench.common import Row, api_server, engine, fresh_database, machine, print_rows  # noqa: E402
 from service.db.copy import copy_rows, pg_array  # noqa: E402
 from service.db.models import View  # noqa: E402
 from service.db.sites import ensure_site_frame, get_visit  # noqa: E402
@@ -47,38 +46,6 @@ from service.views_table import ViewTable  # noqa: E402
 from tests.acfr_fixture import FIXTURE_ORIGIN, make_stereo_pose_file  # noqa: E402
 
 CAMERA = {"width": 1360, "height": 1024, "fx": 1868.0, "fy": 1868.0, "cx": 680.0, "cy": 512.0}
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def start_server(url: str, data_dir: Path, log: Path) -> tuple[subprocess.Popen[bytes], str]:
-    port = free_port()
-    env = {**os.environ, "BENTHIC_DATABASE_URL": url, "BENTHIC_DATA_DIR": str(data_dir)}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--port", str(port)],
-        cwd=ROOT,
-        env=env,
-        stdout=log.open("wb"),
-        stderr=subprocess.STDOUT,
-    )
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.time() + 90
-    while time.time() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"server exited: {log.read_text()[-2000:]}")
-        try:
-            if httpx.get(base + "/healthz", timeout=1).status_code == 200:
-                return proc, base
-        except httpx.HTTPError:
-            time.sleep(0.2)
-    proc.kill()
-    raise RuntimeError("server did not start")
 
 
 def new_visit(c: httpx.Client, site: int, name: str) -> int:
@@ -239,48 +206,41 @@ def main() -> None:
 
     url = fresh_database("benthic_bench_ingest")  # dropped and recreated by every run
     eng = engine(url)
-    with tempfile.TemporaryDirectory() as tmp:
-        proc, base = start_server(url, Path(tmp) / "data", Path(tmp) / "server.log")
-        try:
-            c = httpx.Client(base_url=base, timeout=600)
-            sites = [
-                c.post("/v1/sites", json={"name": f"bench-{k}"}).json()["id"] for k in range(args.repeat)
-            ]
-            runs = [api_run(c, new_visit(c, s, "first dive"), pose) for s in sites]  # one visit per site
-            revisit = api_run(
-                c, new_visit(c, sites[0], "second dive"), make_stereo_pose_file(args.rows, seed=8).encode()
-            )
-            site = c.post("/v1/sites", json={"name": "bench-stages"}).json()["id"]
+    with tempfile.TemporaryDirectory() as tmp, api_server(url, str(Path(tmp) / "data")) as base:
+        c = httpx.Client(base_url=base, timeout=600)
+        sites = [c.post("/v1/sites", json={"name": f"bench-{k}"}).json()["id"] for k in range(args.repeat)]
+        runs = [api_run(c, new_visit(c, s, "first dive"), pose) for s in sites]  # one visit per site
+        revisit = api_run(
+            c, new_visit(c, sites[0], "second dive"), make_stereo_pose_file(args.rows, seed=8).encode()
+        )
+        site = c.post("/v1/sites", json={"name": "bench-stages"}).json()["id"]
 
-            stage: dict[str, list[float]] = {"parse": [], "check": [], "upsert": []}
-            views: ViewTable | None = None
-            for k in range(args.repeat):
-                vid = new_visit(c, site, f"stages-{k}")
-                with eng.connect() as conn:
-                    visit = get_visit(conn, vid)
-                t = time.perf_counter()
-                parsed = parse_views_file("acfr-stereo-pose", pose)
-                stage["parse"].append(time.perf_counter() - t)
-                views = parsed.views
-                frame = LocalFrame(*FIXTURE_ORIGIN)
-                t = time.perf_counter()
-                views.validate()
-                footprints_for_views(views, visit.camera, visit.extrinsics, frame)
-                stage["check"].append(time.perf_counter() - t)
-                t = time.perf_counter()
-                with eng.begin() as conn:
-                    frame = ensure_site_frame(conn, visit.site_id, *FIXTURE_ORIGIN)
-                    upsert_views(conn, visit.site_id, vid, views, frame)
-                stage["upsert"].append(time.perf_counter() - t)
-            assert views is not None
-            old = [
-                timed_write(eng, c, site, f"write-row-{k}", old_write_row_upsert, views)
-                for k in range(args.repeat)
-            ]
-            orm = [] if args.skip_orm else [timed_write(eng, c, site, "orm", orm_row_by_row, views)]
-        finally:
-            proc.terminate()
-            proc.wait(30)
+        stage: dict[str, list[float]] = {"parse": [], "check": [], "upsert": []}
+        views: ViewTable | None = None
+        for k in range(args.repeat):
+            vid = new_visit(c, site, f"stages-{k}")
+            with eng.connect() as conn:
+                visit = get_visit(conn, vid)
+            t = time.perf_counter()
+            parsed = parse_views_file("acfr-stereo-pose", pose)
+            stage["parse"].append(time.perf_counter() - t)
+            views = parsed.views
+            frame = LocalFrame(*FIXTURE_ORIGIN)
+            t = time.perf_counter()
+            views.validate()
+            footprints_for_views(views, visit.camera, visit.extrinsics, frame)
+            stage["check"].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            with eng.begin() as conn:
+                frame = ensure_site_frame(conn, visit.site_id, *FIXTURE_ORIGIN)
+                upsert_views(conn, visit.site_id, vid, views, frame)
+            stage["upsert"].append(time.perf_counter() - t)
+        assert views is not None
+        old = [
+            timed_write(eng, c, site, f"write-row-{k}", old_write_row_upsert, views)
+            for k in range(args.repeat)
+        ]
+        orm = [] if args.skip_orm else [timed_write(eng, c, site, "orm", orm_row_by_row, views)]
     eng.dispose()
 
     med = statistics.median
