@@ -146,7 +146,3 @@ def load_views(conn: Connection, visit_id: int) -> StoredViews:
     )
     ids = np.array(columns["id"], dtype=np.int64) if n else np.zeros(0, np.int64)
     return StoredViews(ids, table, col("north"), col("east"))
-
-
-def count_rows(conn: Connection, visit_id: int) -> int:
-    return int(conn.execute(text("SELECT count(*) FROM views WHERE visit_id = :v"), {"v": visit_id}).scalar())
