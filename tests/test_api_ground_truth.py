@@ -370,3 +370,21 @@ def test_stored_statistics_equal_those_computed_on_request(
         for key, value in stored.items():
             if key != "min_iou" and value is not None:
                 assert computed[key] == pytest.approx(value, rel=1e-9), key
+
+
+def test_stored_views_read_back_as_json_and_csv(client: httpx.Client, survey: dict) -> None:
+    vid = survey["visits"][0]
+    sent = survey["views"][0]
+    got = client.get(f"/v1/visits/{vid}/views").json()["views"]
+    assert [v["image"] for v in got] == [v["image"] for v in sent]
+    for a, b in zip(got, sent, strict=True):
+        assert (
+            a["lat"] == b["lat"]
+            and a["corner_ranges"] == b["corner_ranges"]
+            and a["range_source"] == "ranges"
+        )
+    rows = list(
+        csv.DictReader(io.StringIO(client.get(f"/v1/visits/{vid}/views", params={"format": "csv"}).text))
+    )
+    assert len(rows) == len(sent) and float(rows[0]["range_tl"]) == sent[0]["corner_ranges"][0]
+    assert client.get("/v1/visits/999999/views").status_code == 404

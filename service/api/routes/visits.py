@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 from typing import Annotated, Any
 
@@ -10,8 +12,9 @@ from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 from pydantic import ValidationError
+from sqlalchemy import text
 
-from service.api.dependencies import EngineDep, JobsAppDep
+from service.api.dependencies import EngineDep, JobsAppDep, wants_csv
 from service.api.errors import ApiError, describe_validation_errors
 from service.api.routes.sites import visit_out
 from service.api.schemas import JobAccepted, ViewsIn, VisitOut
@@ -207,3 +210,55 @@ def get_coverage(visit_id: int, engine: EngineDep) -> Response:
     if feature is None:
         raise ApiError(404, f"visit {visit_id} has no footprints yet (its job may still be running)")
     return Response(json.dumps(feature), media_type="application/geo+json")
+
+
+@router.get("/visits/{visit_id}/views", responses={200: {"content": {"text/csv": {}}}})
+def get_views(
+    visit_id: int,
+    request: Request,
+    engine: EngineDep,
+    format: Annotated[str | None, Query(description="json (default) or csv")] = None,
+) -> Response:
+    """The stored views of a visit (as ingested; corner ranges as stored), JSON or CSV."""
+    with engine.connect() as conn:
+        get_visit(conn, visit_id)
+        rows = conn.execute(
+            text(
+                "SELECT v.image, v.timestamp, v.lat, v.lon, v.depth, v.roll, v.pitch, v.heading, v.altitude, "
+                "v.corner_ranges, f.range_source, f.area_m2, f.width_m FROM views v LEFT JOIN footprints f "
+                "ON f.site_id = v.site_id AND f.view_id = v.id WHERE v.visit_id = :v ORDER BY v.id"
+            ),
+            {"v": visit_id},
+        ).all()
+    keys = (
+        "image",
+        "timestamp",
+        "lat",
+        "lon",
+        "depth",
+        "roll",
+        "pitch",
+        "heading",
+        "altitude",
+        "corner_ranges",
+        "range_source",
+        "area_m2",
+        "width_m",
+    )
+    if wants_csv(request, format):
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(
+            [k for k in keys if k != "corner_ranges"] + ["range_tl", "range_tr", "range_br", "range_bl"]
+        )
+        for r in rows:
+            ranges = list(r.corner_ranges) if r.corner_ranges else [None] * 4
+            w.writerow(
+                [("" if getattr(r, k) is None else getattr(r, k)) for k in keys if k != "corner_ranges"]
+                + ["" if x is None else x for x in ranges]
+            )
+        return Response(buf.getvalue(), media_type="text/csv")
+    return Response(
+        json.dumps({"visit_id": visit_id, "views": [dict(zip(keys, r, strict=True)) for r in rows]}),
+        media_type="application/json",
+    )
