@@ -17,6 +17,7 @@ import numpy as np
 import shapely
 from sqlalchemy import Connection, text
 
+from service.db.copy import driver_connection
 from service.db.copy_binary import copy_fixed_width, fetch_fixed_width
 from service.db.coverage import load_coverage
 from service.db.footprints import StoredFootprints, load_footprints
@@ -189,24 +190,25 @@ def load_links(
 ) -> DirectedLinks:
     va, vb = ordered(query_visit, db_visit)
     qcol, dcol = _directed_sql(query_visit, db_visit)
-    rows = fetch_fixed_width(
+    rows = fetch_fixed_width(  # stored order (the primary key's); sorted by (q, d) below, in numpy
         conn,
         f"SELECT {qcol} AS q, {dcol} AS d, iou, distance_m FROM links WHERE site_id = %s AND visit_a = %s "
-        f"AND visit_b = %s AND iou > %s ORDER BY {qcol}, {dcol}",
+        "AND visit_b = %s AND iou > %s",
         (site_id, va, vb, min_iou),
         [("r.q", "int8"), ("r.d", "int8"), ("r.iou", "float8"), ("r.distance_m", "float8")],
     )
+    q, d = rows["c0"].astype(np.int64), rows["c1"].astype(np.int64)
+    order = np.lexsort((d, q))
     return DirectedLinks(
-        rows["c0"].astype(np.int64),
-        rows["c1"].astype(np.int64),
-        rows["c2"].astype(np.float64),
-        rows["c3"].astype(np.float64),
+        q[order], d[order], rows["c2"].astype(np.float64)[order], rows["c3"].astype(np.float64)[order]
     )
 
 
 def view_names(conn: Connection, visit_id: int) -> tuple[np.ndarray, list[str]]:
     """(sorted view ids, image names) of a visit."""
-    rows = conn.execute(
-        text("SELECT id, image FROM views WHERE visit_id = :v ORDER BY id"), {"v": visit_id}
-    ).all()
-    return np.array([r.id for r in rows], dtype=np.int64), [r.image for r in rows]
+    pg = driver_connection(conn)
+    with pg.cursor() as cur:
+        rows = cur.execute(
+            "SELECT id, image FROM views WHERE visit_id = %s ORDER BY id", (visit_id,)
+        ).fetchall()
+    return np.array([r[0] for r in rows], dtype=np.int64), [r[1] for r in rows]
