@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 from collections.abc import Iterator
 from typing import Annotated
 
@@ -102,12 +103,27 @@ def _csv_field(value: str) -> str:
 
 
 def _cached_stream(cache: ResponseCache, key: object, media: str, chunks: Iterator[bytes]) -> Iterator[bytes]:
-    """Stream the chunks and keep the body; the caller holds the key's claim, released here."""
+    """Stream the chunks and keep the body; the caller holds the key's claim, released here.
+
+    Storing (joining and gzip-compressing ~20 MB) happens on a thread after the last chunk, so the
+    response ends as soon as the body is sent; requests waiting on the claim get the stored body.
+    """
+    parts: list[bytes] = []
+    complete = False
     try:
-        parts = []
         for chunk in chunks:
             parts.append(chunk)
             yield chunk
+        complete = True
+    finally:
+        if complete:
+            threading.Thread(target=_store_and_release, args=(cache, key, parts, media), daemon=True).start()
+        else:
+            cache.release(key)
+
+
+def _store_and_release(cache: ResponseCache, key: object, parts: list[bytes], media: str) -> None:
+    try:
         cache.put(key, b"".join(parts), media)
     finally:
         cache.release(key)
