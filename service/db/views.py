@@ -146,3 +146,20 @@ def load_views(conn: Connection, visit_id: int) -> StoredViews:
     )
     ids = np.array(columns["id"], dtype=np.int64) if n else np.zeros(0, np.int64)
     return StoredViews(ids, table, col("north"), col("east"))
+
+
+# What a client reads back of a view: the ingested fields plus its footprint's derived values.
+READ_BACK = (*_COLUMNS[:10], "range_source", "area_m2", "width_m")
+
+
+def read_back_views(conn: Connection, visit_id: int) -> list[dict[str, object]]:
+    """The stored views of a visit, in ingest order, as :data:`READ_BACK` dictionaries."""
+    view_cols = ", ".join(f"v.{c}" for c in _COLUMNS[:10])
+    rows = conn.execute(
+        text(
+            f"SELECT {view_cols}, f.range_source, f.area_m2, f.width_m FROM views v LEFT JOIN footprints f "
+            "ON f.site_id = v.site_id AND f.view_id = v.id WHERE v.visit_id = :v ORDER BY v.id"
+        ),
+        {"v": visit_id},
+    ).all()
+    return [dict(zip(READ_BACK, r, strict=True)) for r in rows]

@@ -12,7 +12,6 @@ from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 from pydantic import ValidationError
-from sqlalchemy import text
 
 from service.api.dependencies import EngineDep, JobsAppDep, wants_csv
 from service.api.errors import ApiError, describe_validation_errors
@@ -21,6 +20,7 @@ from service.api.schemas import JobAccepted, ViewsIn, VisitOut
 from service.db.coverage import coverage_feature
 from service.db.footprints import footprint_feature_rows
 from service.db.sites import get_visit
+from service.db.views import READ_BACK, read_back_views
 from service.ingest.views_ingest import ingest_views
 from service.views_table import ViewTable
 from workers.runner import defer_job
@@ -222,43 +222,14 @@ def get_views(
     """The stored views of a visit (as ingested; corner ranges as stored), JSON or CSV."""
     with engine.connect() as conn:
         get_visit(conn, visit_id)
-        rows = conn.execute(
-            text(
-                "SELECT v.image, v.timestamp, v.lat, v.lon, v.depth, v.roll, v.pitch, v.heading, v.altitude, "
-                "v.corner_ranges, f.range_source, f.area_m2, f.width_m FROM views v LEFT JOIN footprints f "
-                "ON f.site_id = v.site_id AND f.view_id = v.id WHERE v.visit_id = :v ORDER BY v.id"
-            ),
-            {"v": visit_id},
-        ).all()
-    keys = (
-        "image",
-        "timestamp",
-        "lat",
-        "lon",
-        "depth",
-        "roll",
-        "pitch",
-        "heading",
-        "altitude",
-        "corner_ranges",
-        "range_source",
-        "area_m2",
-        "width_m",
-    )
+        views = read_back_views(conn, visit_id)
     if wants_csv(request, format):
+        scalar = [k for k in READ_BACK if k != "corner_ranges"]
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
-        w.writerow(
-            [k for k in keys if k != "corner_ranges"] + ["range_tl", "range_tr", "range_br", "range_bl"]
-        )
-        for r in rows:
-            ranges = list(r.corner_ranges) if r.corner_ranges else [None] * 4
-            w.writerow(
-                [("" if getattr(r, k) is None else getattr(r, k)) for k in keys if k != "corner_ranges"]
-                + ["" if x is None else x for x in ranges]
-            )
+        w.writerow([*scalar, "range_tl", "range_tr", "range_br", "range_bl"])
+        for v in views:
+            ranges = v["corner_ranges"] or [None] * 4
+            w.writerow(["" if x is None else x for x in [*(v[k] for k in scalar), *ranges]])
         return Response(buf.getvalue(), media_type="text/csv")
-    return Response(
-        json.dumps({"visit_id": visit_id, "views": [dict(zip(keys, r, strict=True)) for r in rows]}),
-        media_type="application/json",
-    )
+    return Response(json.dumps({"visit_id": visit_id, "views": views}), media_type="application/json")
