@@ -129,7 +129,7 @@ def db_sizes(url: str) -> dict[str, float]:
     eng = engine(url)
     with eng.connect() as conn:
         n_views = conn.execute(text("SELECT count(*) FROM views")).scalar_one()
-        n_links = conn.execute(text("SELECT count(*) FROM links")).scalar_one()
+        n_links = conn.execute(text("SELECT coalesce(sum(n), 0) FROM link_blocks")).scalar_one()
 
         def size(*tables: str) -> int:
             return sum(
@@ -143,7 +143,7 @@ def db_sizes(url: str) -> dict[str, float]:
             "views": float(n_views),
             "links": float(n_links),
             "view_bytes": size("views", "footprints", "visit_coverage") / max(n_views, 1),
-            "link_bytes": size("links") / max(n_links, 1),
+            "link_bytes": size("link_blocks") / max(n_links, 1),
             "db_bytes": float(conn.execute(text("SELECT pg_database_size(current_database())")).scalar_one()),
         }
     eng.dispose()
@@ -226,7 +226,8 @@ def main() -> None:
                 archive_views = (args.sites - 1) * 2 * args.views_per_visit
                 with engine(url).connect() as conn:
                     archive_links = conn.execute(
-                        text("SELECT count(*) FROM links WHERE site_id <> :s"), {"s": first.site_id}
+                        text("SELECT coalesce(sum(n), 0) FROM link_blocks WHERE site_id <> :s"),
+                        {"s": first.site_id},
                     ).scalar_one()
                 many = latencies(api.http, first, args.repeat)
                 last_lat = latencies(api.http, last, args.repeat)

@@ -74,6 +74,13 @@ def main() -> None:
     )
     for k, v in times.items():
         print(f"  {k:<34} {v:7.2f} s")
+    eng = engine(url)
+    with eng.connect() as conn:  # on disk, indexes included (issue 14: ≤ 24 B a stored link)
+        stored, size = conn.execute(
+            text("SELECT sum(n), pg_total_relation_size('link_blocks') FROM link_blocks")
+        ).one()
+    eng.dispose()
+    print(f"  link storage: {size / 1e6:.1f} MB for {stored} links, {size / max(stored, 1):.1f} B a stored link")
     rows = [Row("benthic-vpr: views → footprints, links, stats", total, "through the API")]
     if not args.no_baseline:
         eng = engine(url)

@@ -74,11 +74,11 @@ def clear_ours(eng, site_id: int, va: int, vb: int) -> None:  # type: ignore[no-
     """Start from no links, as the baselines start from an empty table (untimed)."""
     with eng.begin() as conn:
         conn.execute(
-            text("DELETE FROM links WHERE site_id = :s AND visit_a = :a AND visit_b = :b"),
+            text("DELETE FROM link_blocks WHERE site_id = :s AND visit_a = :a AND visit_b = :b"),
             {"s": site_id, "a": va, "b": vb},
         )
     with eng.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
-        conn.execute(text("VACUUM links"))
+        conn.execute(text("VACUUM link_blocks"))
 
 
 def run_ours(eng, site_id: int, va: int, vb: int) -> float:  # type: ignore[no-untyped-def]

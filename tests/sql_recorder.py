@@ -27,6 +27,7 @@ GROWING_TABLES = (
     "views",
     "footprints",
     "links",
+    "link_blocks",
     "link_pairs",
     "descriptor_sets",
     "prediction_sets",

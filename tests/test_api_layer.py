@@ -85,7 +85,7 @@ def test_delete_site_removes_every_row_and_file_and_nothing_else(
         for t in (
             "views",
             "footprints",
-            "links",
+            "link_blocks",
             "link_pairs",
             "visit_coverage",
             "descriptor_sets",

@@ -117,6 +117,54 @@ def float8_array_column(
     return BinaryColumn(matrix[keep], lengths)
 
 
+_ARRAY_ELEMENTS = {"int2": (21, ">i2", 2), "int4": (23, ">i4", 4), "float8": (FLOAT8_OID, ">f8", 8)}
+
+
+def array_column(values: np.ndarray, counts: np.ndarray, kind: str) -> BinaryColumn:
+    """A one-dimensional ``int2[]``, ``int4[]`` or ``float8[]`` column of varying lengths.
+
+    ``values`` holds every row's elements back to back; row i has ``counts[i]`` of them (at least
+    one). No NULL elements, no NULL arrays.
+    """
+    oid, code, size = _ARRAY_ELEMENTS[kind]
+    counts = np.asarray(counts, dtype=np.int64)
+    n, total = len(counts), int(counts.sum())
+    elem = np.empty(total, dtype=np.dtype([("len", ">i4"), ("v", code)]))
+    elem["len"] = size
+    elem["v"] = values
+    header = np.empty(n, dtype=_ARRAY_HEADER)
+    header["len"] = 20 + counts * (4 + size)
+    header["ndim"] = 1
+    header["hasnull"] = 0
+    header["oid"] = oid
+    header["dim"] = counts
+    header["lb"] = 1
+    lengths = 24 + counts * (4 + size)
+    out = np.empty(int(lengths.sum()), dtype=np.uint8)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    out[(starts[:, None] + np.arange(24)[None, :]).ravel()] = header.view(np.uint8)
+    first = np.repeat(starts + 24 - np.concatenate([[0], np.cumsum(counts)[:-1]]) * (4 + size), counts)
+    where = first + np.arange(total) * (4 + size)
+    out[(where[:, None] + np.arange(4 + size)[None, :]).ravel()] = elem.view(np.uint8)
+    return BinaryColumn(out, lengths)
+
+
+def array_elements(blob: bytes, counts: np.ndarray, kind: str) -> np.ndarray:
+    """The elements of one-dimensional arrays in ``array_send`` form, concatenated (the inverse of
+    :func:`array_column`'s values): ``counts[i]`` elements in the i-th, no NULLs."""
+    _, code, size = _ARRAY_ELEMENTS[kind]
+    counts = np.asarray(counts, dtype=np.int64)
+    data = np.frombuffer(blob, dtype=np.uint8)
+    lengths = 20 + counts * (4 + size)
+    if int(lengths.sum()) != data.size:
+        raise ValueError("array data does not match the element counts")
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    total = int(counts.sum())
+    first = np.repeat(starts + 20 - np.concatenate([[0], np.cumsum(counts)[:-1]]) * (4 + size), counts)
+    where = first + np.arange(total) * (4 + size) + 4
+    return data[(where[:, None] + np.arange(size)[None, :]).ravel()].view(code)
+
+
 def text_column(values: Sequence[str | None]) -> BinaryColumn:
     """A ``text`` column (UTF-8); ``None`` → NULL."""
     return bytes_column([None if v is None else v.encode() for v in values])

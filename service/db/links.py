@@ -3,7 +3,8 @@
 ``compute_pair_links`` loads both visits' footprints, finds candidates (by default in memory with
 an STRtree of exact boxes, :mod:`service.geometry.linking`; ``candidates="gist"`` asks the GiST
 index with ``&&``, the index half of ``ST_Intersects``), computes the exact IoU and writes the
-pairs above the stored floor with one binary COPY. Links are stored once per unordered visit pair
+pairs above the stored floor with one binary COPY, as blocks of up to 360 links
+(:mod:`service.db.link_blocks`). Links are stored once per unordered visit pair
 (``visit_a < visit_b``) and served in either direction; every statement filters on ``site_id``.
 """
 
@@ -16,9 +17,10 @@ import numpy as np
 from sqlalchemy import Connection, text
 
 from service.db.copy import driver_connection
-from service.db.copy_binary import copy_fixed_width, fetch_fixed_width
+from service.db.copy_binary import fetch_fixed_width
 from service.db.coverage import load_coverage
 from service.db.footprints import load_footprints
+from service.db.link_blocks import delete_pair_blocks, read_blocks, write_blocks
 from service.geometry.linking import FootprintLinks, candidate_pairs_memory, link_footprints
 from service.geometry.pair_statistics import VisitSummary, coverage_overlap, link_summary
 
@@ -69,24 +71,9 @@ def compute_pair_links(
     else:
         ia, ib = candidate_pairs_memory(fa, fb)
     links = link_footprints(fa, fb, ia, ib, min_iou)
-    conn.execute(
-        text("DELETE FROM links WHERE site_id = :s AND visit_a = :a AND visit_b = :b"),
-        {"s": site_id, "a": va, "b": vb},
-    )
+    delete_pair_blocks(conn, site_id, va, vb)
     view_a, view_b = fa.view_ids[links.ia], fb.view_ids[links.ib]
-    copy_fixed_width(
-        conn,
-        "links",
-        [
-            ("site_id", "int4", site_id),
-            ("visit_a", "int4", va),
-            ("visit_b", "int4", vb),
-            ("view_a", "int8", view_a),
-            ("view_b", "int8", view_b),
-            ("iou", "float8", links.iou),
-            ("distance_m", "float8", links.distance_m),
-        ],
-    )
+    write_blocks(conn, site_id, va, vb, view_a, view_b, links.iou, links.distance_m)
     conn.execute(
         text(
             "INSERT INTO link_pairs (site_id, visit_a, visit_b, n_links, stored_min_iou, summary) "
@@ -159,27 +146,16 @@ class DirectedLinks:
         return len(self.query_view)
 
 
-def _directed_sql(query_visit: int, db_visit: int) -> tuple[str, str]:
-    return ("view_a", "view_b") if query_visit < db_visit else ("view_b", "view_a")
-
-
 def load_links(
     conn: Connection, site_id: int, query_visit: int, db_visit: int, min_iou: float
 ) -> DirectedLinks:
     va, vb = ordered(query_visit, db_visit)
-    qcol, dcol = _directed_sql(query_visit, db_visit)
-    rows = fetch_fixed_width(  # stored order (the primary key's); sorted by (q, d) below, in numpy
-        conn,
-        f"SELECT {qcol} AS q, {dcol} AS d, iou, distance_m FROM links WHERE site_id = %s AND visit_a = %s "
-        "AND visit_b = %s AND iou > %s",
-        (site_id, va, vb, min_iou),
-        [("r.q", "int8"), ("r.d", "int8"), ("r.iou", "float8"), ("r.distance_m", "float8")],
-    )
-    q, d = rows["c0"].astype(np.int64), rows["c1"].astype(np.int64)
-    order = np.lexsort((d, q))
-    return DirectedLinks(
-        q[order], d[order], rows["c2"].astype(np.float64)[order], rows["c3"].astype(np.float64)[order]
-    )
+    stored = read_blocks(conn, "site_id = %s AND visit_a = %s AND visit_b = %s", (site_id, va, vb))
+    keep = stored.iou > min_iou
+    q, d = (stored.view_a, stored.view_b) if query_visit < db_visit else (stored.view_b, stored.view_a)
+    q, d = q[keep], d[keep]
+    order = np.lexsort((d, q))  # stored order is (view_a, view_b): already sorted when q is view_a
+    return DirectedLinks(q[order], d[order], stored.iou[keep][order], stored.distance_m[keep][order])
 
 
 def view_names(conn: Connection, site_id: int, visit_id: int) -> tuple[np.ndarray, list[str]]:
@@ -259,19 +235,19 @@ class ViewLinks:
 
 def links_of_view(conn: Connection, site_id: int, visit_id: int, view_id: int) -> ViewLinks:
     """Every stored link of view ``view_id`` (of visit ``visit_id``) across all visit pairs of its
-    site, sorted by IoU descending: "where else was this patch of seafloor seen?"."""
-    rows = conn.execute(
-        text(
-            "SELECT CASE WHEN visit_a = :v THEN view_b ELSE view_a END AS other_view, "
-            "CASE WHEN visit_a = :v THEN visit_b ELSE visit_a END AS other_visit, iou, distance_m "
-            "FROM links WHERE site_id = :s AND ((visit_a = :v AND view_a = :id) OR (visit_b = :v AND view_b = :id)) "
-            "ORDER BY iou DESC, other_view"
-        ),
-        {"s": site_id, "v": visit_id, "id": view_id},
-    ).all()
-    return ViewLinks(
-        np.array([r.other_view for r in rows], dtype=np.int64),
-        np.array([r.other_visit for r in rows], dtype=np.int64),
-        np.array([r.iou for r in rows], dtype=np.float64),
-        np.array([r.distance_m for r in rows], dtype=np.float64),
+    site, sorted by IoU descending: "where else was this patch of seafloor seen?". Only the blocks
+    whose view bounds hold the view are read."""
+    stored = read_blocks(
+        conn,
+        "site_id = %s AND ((visit_a = %s AND view_a0 <= %s AND view_a1 >= %s) "
+        "OR (visit_b = %s AND view_b0 <= %s AND view_b1 >= %s))",
+        (site_id, visit_id, view_id, view_id, visit_id, view_id, view_id),
     )
+    as_a = (stored.visit_a == visit_id) & (stored.view_a == view_id)
+    as_b = (stored.visit_b == visit_id) & (stored.view_b == view_id)
+    mine = stored.select(as_a | as_b)
+    a_side = mine.visit_a == visit_id
+    other_view = np.where(a_side, mine.view_b, mine.view_a)
+    other_visit = np.where(a_side, mine.visit_b, mine.visit_a)
+    order = np.lexsort((other_view, -mine.iou))
+    return ViewLinks(other_view[order], other_visit[order], mine.iou[order], mine.distance_m[order])

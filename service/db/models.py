@@ -22,6 +22,7 @@ from sqlalchemy import (
     Index,
     Integer,
     LargeBinary,
+    SmallInteger,
     String,
     Text,
     UniqueConstraint,
@@ -134,17 +135,26 @@ class Footprint(Base):
     corner_ranges: Mapped[list[float] | None] = mapped_column(ARRAY(Float))
 
 
-class Link(Base):
-    """Footprint links of an unordered visit pair, stored once with ``visit_a < visit_b``."""
+class LinkBlock(Base):
+    """Up to 360 footprint links of an unordered visit pair (``visit_a < visit_b``) as arrays, in
+    (view_a, view_b) order (service/db/link_blocks.py). The ``links`` view (migration 0014) shows
+    them as one row per link; the migration sets ``toast_tuple_target = 8160`` so blocks stay in line."""
 
-    __tablename__ = "links"
+    __tablename__ = "link_blocks"
     site_id: Mapped[int] = mapped_column(Integer, primary_key=True)
     visit_a: Mapped[int] = mapped_column(Integer, primary_key=True)
     visit_b: Mapped[int] = mapped_column(Integer, primary_key=True)
-    view_a: Mapped[int] = mapped_column(BigInteger, primary_key=True)
-    view_b: Mapped[int] = mapped_column(BigInteger, primary_key=True)
-    iou: Mapped[float] = mapped_column(Float)
-    distance_m: Mapped[float] = mapped_column(Float)  # horizontal distance between camera positions
+    block: Mapped[int] = mapped_column(Integer, primary_key=True)
+    view_a0: Mapped[int] = mapped_column(BigInteger)  # first view_a of the block
+    view_a1: Mapped[int] = mapped_column(BigInteger)  # last view_a
+    view_b0: Mapped[int] = mapped_column(BigInteger)  # smallest view_b
+    view_b1: Mapped[int] = mapped_column(BigInteger)  # largest view_b
+    n: Mapped[int] = mapped_column(Integer)
+    max_distance_m: Mapped[float] = mapped_column(Float)
+    a_off: Mapped[list[int]] = mapped_column(ARRAY(SmallInteger))  # view_a - view_a0
+    b_off: Mapped[list[int]] = mapped_column(ARRAY(Integer))  # view_b - view_b0
+    iou: Mapped[list[float]] = mapped_column(ARRAY(Float))
+    distance_m: Mapped[list[float]] = mapped_column(ARRAY(Float))  # horizontal camera distance
 
 
 class LinkPair(Base):

@@ -24,7 +24,7 @@ import json
 import math
 import re
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from sqlalchemy import Connection, text
@@ -71,12 +71,19 @@ class Source:
     camera_alias: str | None = None  # bbox through the camera-point index of this views alias
     line_from_camera: bool = False  # links: grow the box by the longest link before the index test
     filters: dict[str, str] = field(default_factory=dict)  # non-property filters: SQL with :p
+    # FROM clause when a bbox selects through the camera index: the same aliases and columns,
+    # driven by the cameras in the box (links: only those cameras' links are unrolled)
+    camera_from_sql: str | None = None
 
 
 def _links_source() -> Source:
-    """The links collection over the current ``links`` table: the one place its storage is read.
+    """The links collection over the ``links`` view (migration 0014), which unrolls the stored
+    blocks into a row per link: the one place the OGC API reads link storage.
 
-    Links are stored once per unordered visit pair (``visit_a < visit_b``). The feature id packs
+    Links are stored once per unordered visit pair (``visit_a < visit_b``), in (view_a, view_b)
+    order within a pair, so (block, ordinality) is the stable paging order. A view filter also
+    names the block bounds (``view_a0``..``view_a1``, ``view_b0``..``view_b1``), which the planner
+    applies to the blocks before unrolling them. The feature id packs
     (view_a, view_b) with Szudzik's pairing (a² + a + b if a ≥ b, else b² + a), which is
     invertible (:func:`unpair`) and stays a safe JSON integer while view ids are below 9.4e7.
     """
@@ -102,16 +109,31 @@ def _links_source() -> Source:
             "iou": "l.iou",
             "distance_m": "l.distance_m",
         },
-        order="l.site_id, l.visit_a, l.visit_b, l.view_a, l.view_b",
+        order="l.site_id, l.visit_a, l.visit_b, l.block, l.ord",
         main="links l",
         site="l.site_id",
         t0="LEAST(a.timestamp, b.timestamp)",
         t1="GREATEST(a.timestamp, b.timestamp)",
         camera_alias="a",
         line_from_camera=True,
+        camera_from_sql=(
+            "views a JOIN LATERAL (SELECT k.site_id, k.visit_a, k.visit_b, k.block, p.lo - 1 + u.i AS ord, "
+            "a.id AS view_a, k.view_b0 + u.b AS view_b, u.iou, u.distance_m, "
+            "k.view_a0, k.view_a1, k.view_b0, k.view_b1 FROM link_blocks k "
+            # a block's a_off is sorted: camera a's links are the slice of its offset's positions
+            "CROSS JOIN LATERAL (SELECT array_position(k.a_off, (a.id - k.view_a0)::int2) AS lo, "
+            "cardinality(array_positions(k.a_off, (a.id - k.view_a0)::int2)) AS cnt) p "
+            "CROSS JOIN LATERAL unnest(k.b_off[p.lo:p.lo + p.cnt - 1], k.iou[p.lo:p.lo + p.cnt - 1], "
+            "k.distance_m[p.lo:p.lo + p.cnt - 1]) WITH ORDINALITY AS u(b, iou, distance_m, i) "
+            "WHERE k.site_id = a.site_id AND int8range(k.view_a0, k.view_a1, '[]') @> a.id) l ON true "
+            "JOIN views b ON b.site_id = l.site_id AND b.id = l.view_b"
+        ),
         filters={
             "visit_id": "(l.visit_a = :p OR l.visit_b = :p)",
-            "view_id": "(l.view_a = :p OR l.view_b = :p)",
+            "view_id": "(l.view_a = :p OR l.view_b = :p) AND "
+            "(l.view_a0 <= :p AND l.view_a1 >= :p OR l.view_b0 <= :p AND l.view_b1 >= :p)",
+            "view_a": "l.view_a = :p AND l.view_a0 <= :p AND l.view_a1 >= :p",
+            "view_b": "l.view_b = :p AND l.view_b0 <= :p AND l.view_b1 >= :p",
             "min_iou": "l.iou > :p",
         },
     )
@@ -211,6 +233,14 @@ for _cid, _src in SOURCES.items():
     assert set(_src.props) == _declared, f"{_cid}: SQL properties differ from the catalogue"
 
 
+def _source(collection: str, flt: FeatureFilter | None) -> Source:
+    """The collection's SQL for a selection: through the camera index when a bbox selects links."""
+    src = SOURCES[collection]
+    if flt is not None and flt.bbox is not None and src.camera_from_sql is not None:
+        return replace(src, from_sql=src.camera_from_sql)
+    return src
+
+
 def unpair(z: int) -> tuple[int, int]:
     """Inverse of Szudzik's pairing: a link's feature id → (view_a, view_b)."""
     s = math.isqrt(z)
@@ -281,7 +311,7 @@ def _max_link_length_m(conn: Connection, site_id: int | None) -> float:
     with _cache_lock:
         if key in _link_length_cache:
             return _link_length_cache[key]
-    value = conn.execute(text("SELECT max(distance_m) FROM links" + where), params).scalar()
+    value = conn.execute(text("SELECT max(max_distance_m) FROM link_blocks" + where), params).scalar()
     with _cache_lock:
         _link_length_cache[key] = float(value or 0.0)
     return float(value or 0.0)
@@ -340,7 +370,8 @@ def _where(
                 return None
             site = sa[0]
             w.add(
-                "l.visit_a = :fva AND l.visit_b = :fvb AND l.view_a = :fa AND l.view_b = :fb",
+                "l.visit_a = :fva AND l.visit_b = :fvb AND l.view_a = :fa AND l.view_b = :fb "
+                "AND l.view_a0 <= :fa AND l.view_a1 >= :fa",
                 fva=sa[1],
                 fvb=sb[1],
                 fa=view_a,
@@ -424,7 +455,7 @@ def feature_page(
     exact_count_limit: int = DEFAULT_EXACT_COUNT_LIMIT,
 ) -> FeaturePage:
     """One page of features in the collection's stable order, with numberMatched (see the module)."""
-    src = SOURCES[collection]
+    src = _source(collection, flt)
     w = _where(conn, collection, flt)
     if w is None:
         return FeaturePage([], 0, False, False)
@@ -447,7 +478,7 @@ def count_matched(
     where: _Where | None = None,
 ) -> tuple[int, bool]:
     """(number of matching features, whether it is the planner's estimate)."""
-    src = SOURCES[collection]
+    src = _source(collection, flt)
     w = where or _where(conn, collection, flt)
     if w is None:
         return 0, False
@@ -466,7 +497,7 @@ def feature_by_id(
     """One feature (GeoJSON text) by its id, or None."""
     if feature_id < 0 or feature_id > MAX_SAFE_ID:
         return None
-    src = SOURCES[collection]
+    src = _source(collection, flt)
     w = _where(conn, collection, flt or FeatureFilter(), feature_id=feature_id)
     if w is None:
         return None
@@ -552,7 +583,7 @@ def vector_tile(
     Features are selected on the tile grown by the tile buffer (so clipped outlines meet across
     tile edges) with the same filters as the items, in the items' order, at most ``limit``.
     """
-    src = SOURCES[collection]
+    src = _source(collection, FeatureFilter(bbox=(0.0, 0.0, 0.0, 0.0)))  # a tile is a bbox
     x0, y0, x1, y1 = tile_bounds_lonlat(z, x, y)
     grow_x, grow_y = (x1 - x0) * TILE_BUFFER / TILE_EXTENT, (y1 - y0) * TILE_BUFFER / TILE_EXTENT
     box = (
@@ -591,7 +622,7 @@ def page_plan(
     conn: Connection, collection: str, flt: FeatureFilter, limit: int = 100, offset: int = 0
 ) -> str:
     """EXPLAIN of the items query (for checking index use)."""
-    src = SOURCES[collection]
+    src = _source(collection, flt)
     w = _where(conn, collection, flt)
     if w is None:
         return ""

@@ -184,7 +184,7 @@ SITE_TABLES = (
     "pose_adjustments",
     "registrations",
     "point_clouds",
-    "links",
+    "link_blocks",
     "link_pairs",
     "visit_coverage",
     "footprints",
@@ -236,7 +236,7 @@ def delete_visit(conn: Connection, site_id: int, visit_id: int) -> None:
     )
     for table in ("original_view_poses", "pose_adjustments", "point_clouds"):
         conn.execute(text(f"DELETE FROM {table} WHERE site_id = :s AND visit_id = :v"), p)
-    for table in ("links", "link_pairs"):
+    for table in ("link_blocks", "link_pairs"):
         conn.execute(text(f"DELETE FROM {table} WHERE site_id = :s AND (visit_a = :v OR visit_b = :v)"), p)
     conn.execute(
         text("DELETE FROM prediction_sets WHERE site_id = :s AND (query_visit_id = :v OR db_visit_id = :v)"),

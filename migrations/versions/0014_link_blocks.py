@@ -1,0 +1,96 @@
+"""Compact links: blocks of up to 360 links per row instead of a row per link (issue 14).
+
+A row per link cost ~126 bytes on disk (tuple header, five key columns, two doubles and a
+five-column primary key). ``link_blocks`` stores consecutive links of a visit pair as four arrays
+(int2 view_a offsets, int4 view_b offsets, float8 IoU, float8 camera distance): ~23 bytes a link,
+index included, with the exact doubles kept so ``min_iou`` is still filtered at query time
+(service/db/link_blocks.py). ``toast_tuple_target = 8160`` keeps a full block (8,104 bytes) in
+line and uncompressed: one block per page, no TOAST chunks.
+
+A GiST index on the block's view_a range finds the blocks of a camera (the OGC API's links by
+bbox). ``links`` becomes a view that unrolls the blocks (one row per link, with the block's bounds for
+pruning), so SQL readers (the OGC API, counts, reports) keep their shape. Existing links are
+converted pair by pair, in stored order.
+
+Revision ID: 0014
+Revises: 0011
+"""
+
+import numpy as np
+import sqlalchemy as sa
+from alembic import op
+from sqlalchemy.dialects.postgresql import ARRAY
+
+from service.db.link_blocks import write_blocks
+
+revision = "0014"
+down_revision = "0011"
+branch_labels = None
+depends_on = None
+
+LINKS_VIEW = """
+CREATE VIEW links AS
+SELECT k.site_id, k.visit_a, k.visit_b, k.block, u.ord,
+       k.view_a0 + u.a AS view_a, k.view_b0 + u.b AS view_b, u.iou, u.distance_m,
+       k.view_a0, k.view_a1, k.view_b0, k.view_b1
+FROM link_blocks k
+CROSS JOIN LATERAL unnest(k.a_off, k.b_off, k.iou, k.distance_m) WITH ORDINALITY AS u(a, b, iou, distance_m, ord)
+"""
+
+
+def upgrade() -> None:
+    op.create_table(
+        "link_blocks",
+        sa.Column("site_id", sa.Integer, primary_key=True),
+        sa.Column("visit_a", sa.Integer, primary_key=True),
+        sa.Column("visit_b", sa.Integer, primary_key=True),
+        sa.Column("block", sa.Integer, primary_key=True),
+        sa.Column("view_a0", sa.BigInteger, nullable=False),
+        sa.Column("view_a1", sa.BigInteger, nullable=False),
+        sa.Column("view_b0", sa.BigInteger, nullable=False),
+        sa.Column("view_b1", sa.BigInteger, nullable=False),
+        sa.Column("n", sa.Integer, nullable=False),
+        sa.Column("max_distance_m", sa.Float, nullable=False),
+        sa.Column("a_off", ARRAY(sa.SmallInteger), nullable=False),
+        sa.Column("b_off", ARRAY(sa.Integer), nullable=False),
+        sa.Column("iou", ARRAY(sa.Float), nullable=False),
+        sa.Column("distance_m", ARRAY(sa.Float), nullable=False),
+    )
+    op.execute("ALTER TABLE link_blocks SET (toast_tuple_target = 8160)")
+    # the blocks holding a view_a (the OGC links by bbox, from the cameras in the box)
+    op.execute(
+        "CREATE INDEX link_blocks_a_range ON link_blocks USING gist (int8range(view_a0, view_a1, '[]'))"
+    )
+    conn = op.get_bind()
+    pairs = conn.execute(sa.text("SELECT DISTINCT site_id, visit_a, visit_b FROM links")).all()
+    for site_id, va, vb in pairs:
+        rows = conn.execute(
+            sa.text(
+                "SELECT view_a, view_b, iou, distance_m FROM links WHERE site_id = :s AND visit_a = :a "
+                "AND visit_b = :b ORDER BY view_a, view_b"
+            ),
+            {"s": site_id, "a": va, "b": vb},
+        ).all()
+        cols = list(zip(*rows, strict=True))
+        write_blocks(
+            conn,
+            site_id,
+            va,
+            vb,
+            np.array(cols[0], dtype=np.int64),
+            np.array(cols[1], dtype=np.int64),
+            np.array(cols[2], dtype=np.float64),
+            np.array(cols[3], dtype=np.float64),
+        )
+    op.drop_table("links")
+    op.execute(LINKS_VIEW)
+
+
+def downgrade() -> None:
+    op.execute(
+        "CREATE TABLE links_rows AS SELECT site_id, visit_a, visit_b, view_a, view_b, iou, distance_m FROM links"
+    )
+    op.execute("DROP VIEW links")
+    op.execute("ALTER TABLE links_rows RENAME TO links")
+    op.execute("ALTER TABLE links ADD PRIMARY KEY (site_id, visit_a, visit_b, view_a, view_b)")
+    op.drop_table("link_blocks")

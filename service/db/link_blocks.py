@@ -1,0 +1,178 @@
+"""The compact storage of links: blocks of up to 360 links of one visit pair (docs/architecture.md,
+"Link storage").
+
+A row of ``link_blocks`` holds consecutive links of the pair in their stored order (view_a, then
+view_b) as four arrays: ``a_off`` (int2, view_a minus the block's first view_a), ``b_off`` (int4,
+view_b minus the block's smallest view_b), ``iou`` and ``distance_m`` (float8, exactly the
+computed doubles). That is 22 bytes a link; a full block is 8,096 bytes, one row per 8 kB page,
+kept in line (``toast_tuple_target = 8160``, so nothing is compressed or moved out), so a stored
+link costs ~23 bytes on disk with the primary key included, against ~126 for a row per link.
+
+The block's bounds (first and last view_a, smallest and largest view_b) and its longest camera
+distance are columns, so a view's links and the OGC API's longest link read the blocks that can
+hold them. The ``links`` view (migration 0014) unrolls the blocks into one row per link for SQL
+readers; ``min_iou`` stays a query-time filter on the exact stored IoU.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from sqlalchemy import Connection, text
+
+from service.db.copy import driver_connection
+from service.db.copy_binary import array_column, array_elements, copy_binary, float8_column, int_column
+
+BLOCK_LINKS = 360  # 24 + 52 bytes of columns + 4 array headers (96) + 22·360 = 8,096 ≤ 8,160
+A_SPAN = 2**15 - 1  # view_a - view_a0 fits int2
+B_SPAN = 2**31 - 1  # view_b - view_b0 fits int4
+
+
+def block_bounds(view_a: np.ndarray, view_b: np.ndarray, size: int = BLOCK_LINKS) -> np.ndarray:
+    """Start indices of the blocks of links sorted by (view_a, view_b), and the end as last element.
+
+    A block holds at most ``size`` links, and its view_a and view_b spans fit the offsets' types;
+    blocks are cut every ``size`` links unless a span forces an earlier cut.
+    """
+    n = len(view_a)
+    starts = np.arange(0, n, size, dtype=np.int64)
+    if n == 0:
+        return np.zeros(1, dtype=np.int64)
+    a_span = view_a[np.minimum(starts + size, n) - 1] - view_a[starts]
+    b_span = np.maximum.reduceat(view_b, starts) - np.minimum.reduceat(view_b, starts)
+    if np.all(a_span <= A_SPAN) and np.all(b_span <= B_SPAN):
+        return np.append(starts, n)
+    cuts, i = [0], 0  # rare (sparse view ids): grow each block link by link
+    while i < n:
+        j, lo, hi = i, view_b[i], view_b[i]
+        while j < n and j - i < size and view_a[j] - view_a[i] <= A_SPAN:
+            lo, hi = min(lo, view_b[j]), max(hi, view_b[j])
+            if hi - lo > B_SPAN:
+                break
+            j += 1
+        cuts.append(j)
+        i = j
+    return np.asarray(cuts, dtype=np.int64)
+
+
+def write_blocks(
+    conn: Connection,
+    site_id: int,
+    visit_a: int,
+    visit_b: int,
+    view_a: np.ndarray,
+    view_b: np.ndarray,
+    iou: np.ndarray,
+    distance_m: np.ndarray,
+) -> int:
+    """COPY a pair's links (sorted by view_a, view_b) as blocks; returns the number of blocks."""
+    view_a, view_b = np.asarray(view_a, dtype=np.int64), np.asarray(view_b, dtype=np.int64)
+    if len(view_a) == 0:
+        return 0
+    cuts = block_bounds(view_a, view_b)
+    starts, counts = cuts[:-1], np.diff(cuts)
+    m = len(starts)
+    a0, a1 = view_a[starts], view_a[cuts[1:] - 1]
+    b0, b1 = np.minimum.reduceat(view_b, starts), np.maximum.reduceat(view_b, starts)
+    block_of = np.repeat(np.arange(m), counts)
+    columns = [
+        int_column(site_id, m, "int4"),
+        int_column(visit_a, m, "int4"),
+        int_column(visit_b, m, "int4"),
+        int_column(np.arange(m), m, "int4"),
+        int_column(a0, m, "int8"),
+        int_column(a1, m, "int8"),
+        int_column(b0, m, "int8"),
+        int_column(b1, m, "int8"),
+        int_column(counts, m, "int4"),
+        float8_column(
+            np.maximum.reduceat(np.asarray(distance_m, dtype=np.float64), starts), nan_is_null=False
+        ),
+        array_column(view_a - a0[block_of], counts, "int2"),
+        array_column(view_b - b0[block_of], counts, "int4"),
+        array_column(np.asarray(iou, dtype=np.float64), counts, "float8"),
+        array_column(np.asarray(distance_m, dtype=np.float64), counts, "float8"),
+    ]
+    names = (
+        "site_id",
+        "visit_a",
+        "visit_b",
+        "block",
+        "view_a0",
+        "view_a1",
+        "view_b0",
+        "view_b1",
+        "n",
+        "max_distance_m",
+        "a_off",
+        "b_off",
+        "iou",
+        "distance_m",
+    )
+    return copy_binary(conn, "link_blocks", names, columns)
+
+
+def delete_pair_blocks(conn: Connection, site_id: int, visit_a: int, visit_b: int) -> None:
+    conn.execute(
+        text("DELETE FROM link_blocks WHERE site_id = :s AND visit_a = :a AND visit_b = :b"),
+        {"s": site_id, "a": visit_a, "b": visit_b},
+    )
+
+
+@dataclass
+class StoredLinks:
+    """Links read from blocks, in stored order: visits, views, IoU and camera distance per link."""
+
+    visit_a: np.ndarray
+    visit_b: np.ndarray
+    view_a: np.ndarray
+    view_b: np.ndarray
+    iou: np.ndarray
+    distance_m: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.view_a)
+
+    def select(self, keep: np.ndarray) -> StoredLinks:
+        return StoredLinks(
+            self.visit_a[keep],
+            self.visit_b[keep],
+            self.view_a[keep],
+            self.view_b[keep],
+            self.iou[keep],
+            self.distance_m[keep],
+        )
+
+
+_HEAD = np.dtype([("visit_a", ">i4"), ("visit_b", ">i4"), ("a0", ">i8"), ("b0", ">i8"), ("n", ">i4")])
+
+
+def read_blocks(conn: Connection, where_sql: str, params: tuple[object, ...]) -> StoredLinks:
+    """The links of the blocks selected by ``where_sql`` (over ``link_blocks``; ours, with psycopg
+    placeholders), in (visit_a, visit_b, block) order. The server sends each column's blocks as
+    one bytea (``array_send`` back to back), which numpy takes apart without a Python loop."""
+    order = "ORDER BY visit_a, visit_b, block"
+    sql = (
+        f"SELECT string_agg(int4send(visit_a) || int4send(visit_b) || int8send(view_a0) || "
+        f"int8send(view_b0) || int4send(n), ''::bytea {order}), "
+        f"string_agg(array_send(a_off), ''::bytea {order}), string_agg(array_send(b_off), ''::bytea {order}), "
+        f"string_agg(array_send(iou), ''::bytea {order}), "
+        f"string_agg(array_send(distance_m), ''::bytea {order}) FROM link_blocks WHERE {where_sql}"
+    )
+    pg = driver_connection(conn)
+    with pg.cursor(binary=True) as cur:
+        cur.execute(sql, params)
+        row = cur.fetchone()
+    assert row is not None
+    head = np.frombuffer(row[0] or b"", dtype=_HEAD)
+    counts = head["n"].astype(np.int64)
+    rep = lambda x: np.repeat(x.astype(np.int64), counts)  # noqa: E731
+    return StoredLinks(
+        rep(head["visit_a"]),
+        rep(head["visit_b"]),
+        rep(head["a0"]) + array_elements(row[1] or b"", counts, "int2"),
+        rep(head["b0"]) + array_elements(row[2] or b"", counts, "int4"),
+        array_elements(row[3] or b"", counts, "float8").astype(np.float64),
+        array_elements(row[4] or b"", counts, "float8").astype(np.float64),
+    )
