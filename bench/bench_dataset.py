@@ -80,7 +80,9 @@ def main() -> None:
             text("SELECT sum(n), pg_total_relation_size('link_blocks') FROM link_blocks")
         ).one()
     eng.dispose()
-    print(f"  link storage: {size / 1e6:.1f} MB for {stored} links, {size / max(stored, 1):.1f} B a stored link")
+    print(
+        f"  link storage: {size / 1e6:.1f} MB for {stored} links, {size / max(stored, 1):.1f} B a stored link"
+    )
     rows = [Row("benthic-vpr: views → footprints, links, stats", total, "through the API")]
     if not args.no_baseline:
         eng = engine(url)
