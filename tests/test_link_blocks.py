@@ -4,12 +4,14 @@ migration 0014, and the size a link takes on disk."""
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 import pytest
 from alembic import command
 from sqlalchemy import create_engine, text
 
-from service.db.copy_binary import array_column, array_elements
+from service.db.copy_binary import array_elements
 from service.db.engine import _alembic_config
 from service.db.link_blocks import A_SPAN, B_SPAN, BLOCK_LINKS, block_bounds, read_blocks, write_blocks
 from service.db.links import links_of_view, load_links
@@ -50,19 +52,24 @@ def test_block_bounds_cut_where_an_offset_would_overflow() -> None:
     assert block_bounds(a, np.arange(1000, dtype=np.int64)).tolist() == [0, 360, 720, 1000]
 
 
-def test_array_column_round_trips_through_array_send_form() -> None:
+def test_array_elements_take_apart_array_send_forms_back_to_back() -> None:
+    def array_send(values: list[float], code: str, oid: int) -> bytes:  # PostgreSQL's array_send
+        size = struct.calcsize(">" + code)
+        head = struct.pack(">iiiii", 1, 0, oid, len(values), 1)
+        return head + b"".join(struct.pack(">i" + code, size, v) for v in values)
+
     counts = np.array([3, 1, 5])
-    for kind, values in (
-        ("int2", np.array([0, 1, 32767, 7, 0, 1, 2, 3, 4])),
-        ("int4", np.array([0, 2**31 - 1, 5, 9, 1, 2, 3, 4, 5])),
-        ("float8", np.array([0.1, -0.0, np.nextafter(0.07, 1), 1e-300, 2.5, 3, 4, 5, 6])),
+    for kind, code, oid, values in (
+        ("int2", "h", 21, [0, 1, 32767, 7, 0, 1, 2, 3, 4]),
+        ("int4", "i", 23, [0, 2**31 - 1, 5, 9, 1, 2, 3, 4, 5]),
+        ("float8", "d", 701, [0.1, -0.0, float(np.nextafter(0.07, 1)), 1e-300, 2.5, 3, 4, 5, 6]),
     ):
-        col = array_column(values, counts, kind)
-        # the COPY field is the array_send form behind a 4-byte length; strip it per row
-        data, starts = col.data.tobytes(), np.concatenate([[0], np.cumsum(col.lengths)])
-        sent = b"".join(data[starts[i] + 4 : starts[i + 1]] for i in range(len(counts)))
-        back = array_elements(sent, counts, kind)
-        assert back.tobytes() == values.astype(back.dtype).tobytes()
+        parts, i = [], 0
+        for c in counts:
+            parts.append(array_send(values[i : i + c], code, oid))
+            i += c
+        back = array_elements(b"".join(parts), counts, kind)
+        assert back.tobytes() == np.array(values, dtype=">" + code).tobytes()
     with pytest.raises(ValueError, match="does not match"):
         array_elements(b"\x00" * 10, counts, "int2")
 

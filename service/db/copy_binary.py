@@ -120,38 +120,9 @@ def float8_array_column(
 _ARRAY_ELEMENTS = {"int2": (21, ">i2", 2), "int4": (23, ">i4", 4), "float8": (FLOAT8_OID, ">f8", 8)}
 
 
-def array_column(values: np.ndarray, counts: np.ndarray, kind: str) -> BinaryColumn:
-    """A one-dimensional ``int2[]``, ``int4[]`` or ``float8[]`` column of varying lengths.
-
-    ``values`` holds every row's elements back to back; row i has ``counts[i]`` of them (at least
-    one). No NULL elements, no NULL arrays.
-    """
-    oid, code, size = _ARRAY_ELEMENTS[kind]
-    counts = np.asarray(counts, dtype=np.int64)
-    n, total = len(counts), int(counts.sum())
-    elem = np.empty(total, dtype=np.dtype([("len", ">i4"), ("v", code)]))
-    elem["len"] = size
-    elem["v"] = values
-    header = np.empty(n, dtype=_ARRAY_HEADER)
-    header["len"] = 20 + counts * (4 + size)
-    header["ndim"] = 1
-    header["hasnull"] = 0
-    header["oid"] = oid
-    header["dim"] = counts
-    header["lb"] = 1
-    lengths = 24 + counts * (4 + size)
-    out = np.empty(int(lengths.sum()), dtype=np.uint8)
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
-    out[(starts[:, None] + np.arange(24)[None, :]).ravel()] = header.view(np.uint8)
-    first = np.repeat(starts + 24 - np.concatenate([[0], np.cumsum(counts)[:-1]]) * (4 + size), counts)
-    where = first + np.arange(total) * (4 + size)
-    out[(where[:, None] + np.arange(4 + size)[None, :]).ravel()] = elem.view(np.uint8)
-    return BinaryColumn(out, lengths)
-
-
 def array_elements(blob: bytes, counts: np.ndarray, kind: str) -> np.ndarray:
-    """The elements of one-dimensional arrays in ``array_send`` form, concatenated (the inverse of
-    :func:`array_column`'s values): ``counts[i]`` elements in the i-th, no NULLs."""
+    """The elements of one-dimensional arrays in ``array_send`` form, back to back, concatenated:
+    ``counts[i]`` elements in the i-th, no NULLs (kind int2, int4 or float8)."""
     _, code, size = _ARRAY_ELEMENTS[kind]
     counts = np.asarray(counts, dtype=np.int64)
     data = np.frombuffer(blob, dtype=np.uint8)
@@ -239,16 +210,21 @@ def copy_fixed_width(conn: Connection, table: str, columns: Sequence[tuple[str, 
     for i, (_, kind, values) in enumerate(columns):
         rec[f"len{i}"] = _FIXED_TYPES[kind][1]
         rec[f"v{i}"] = values
-    pg = driver_connection(conn)
-    names = ", ".join(name for name, _, _ in columns)
-    with pg.cursor() as cur, cur.copy(f"COPY {table} ({names}) FROM STDIN (FORMAT BINARY)") as cp:
-        cp.write(SIGNATURE)
-        data = rec.tobytes()
-        step = 8 << 20
-        for start in range(0, len(data), step):
-            cp.write(data[start : start + step])
-        cp.write(b"\xff\xff")
+    copy_encoded(conn, table, [name for name, _, _ in columns], [rec.tobytes()])
     return n
+
+
+def copy_encoded(conn: Connection, table: str, names: Sequence[str], bodies: Sequence[bytes]) -> None:
+    """COPY rows already in PostgreSQL's binary tuple form (``bodies`` back to back) into
+    ``table(names)``, with the signature and trailer around them; sent in 8 MiB writes."""
+    pg = driver_connection(conn)
+    with pg.cursor() as cur, cur.copy(f"COPY {table} ({', '.join(names)}) FROM STDIN (FORMAT BINARY)") as cp:
+        cp.write(SIGNATURE)
+        step = 8 << 20
+        for data in bodies:
+            for start in range(0, len(data), step):
+                cp.write(data[start : start + step])
+        cp.write(TRAILER)
 
 
 _SEND = {"int4": ("int4send", ">i4"), "int8": ("int8send", ">i8"), "float8": ("float8send", ">f8")}

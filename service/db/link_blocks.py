@@ -22,7 +22,7 @@ import numpy as np
 from sqlalchemy import Connection, text
 
 from service.db.copy import driver_connection
-from service.db.copy_binary import array_column, array_elements, copy_binary, float8_column, int_column
+from service.db.copy_binary import array_elements, copy_encoded
 
 BLOCK_LINKS = 360  # 24 + 52 bytes of columns + 4 array headers (96) + 22·360 = 8,096 ≤ 8,160
 A_SPAN = 2**15 - 1  # view_a - view_a0 fits int2
@@ -56,6 +56,60 @@ def block_bounds(view_a: np.ndarray, view_b: np.ndarray, size: int = BLOCK_LINKS
     return np.asarray(cuts, dtype=np.int64)
 
 
+_NAMES = (
+    "site_id",
+    "visit_a",
+    "visit_b",
+    "block",
+    "view_a0",
+    "view_a1",
+    "view_b0",
+    "view_b1",
+    "n",
+    "max_distance_m",
+    "a_off",
+    "b_off",
+    "iou",
+    "distance_m",
+)
+_HEAD_FIELDS = [
+    *((name, ">i4") for name in ("site_id", "visit_a", "visit_b", "block")),
+    *((name, ">i8") for name in ("view_a0", "view_a1", "view_b0", "view_b1")),
+    ("n", ">i4"),
+    ("max_distance_m", ">f8"),
+]
+_ARRAYS = (("a_off", ">i2", 21), ("b_off", ">i4", 23), ("iou", ">f8", 701), ("distance_m", ">f8", 701))
+
+
+def _row_dtype(n: int) -> np.dtype:  # type: ignore[type-arg]
+    """A COPY BINARY tuple of a block of ``n`` links, as one packed structured dtype: the field
+    count, each head field with its length, each array in ``array_send`` form with its length."""
+    fields: list[tuple[str, object] | tuple[str, object, tuple[int]]] = [("nfields", ">i2")]
+    for name, code in _HEAD_FIELDS:
+        fields += [(f"{name}_len", ">i4"), (name, code)]
+    for name, code, _ in _ARRAYS:
+        fields += [(f"{name}_len", ">i4"), (f"{name}_head", ">i4", (5,))]  # ndim, hasnull, oid, dim, lb
+        fields += [(name, np.dtype([("len", ">i4"), ("v", code)]), (n,))]
+    return np.dtype(fields)  # type: ignore[arg-type]
+
+
+def _encode(rows: dict[str, np.ndarray], arrays: dict[str, np.ndarray], n: int) -> bytes:
+    """Blocks of exactly ``n`` links each (``arrays`` are (blocks, n)) as COPY BINARY tuples."""
+    m = len(rows["block"])
+    rec = np.empty(m, dtype=_row_dtype(n))
+    rec["nfields"] = len(_NAMES)
+    for name, code in _HEAD_FIELDS:
+        rec[f"{name}_len"] = np.dtype(code).itemsize
+        rec[name] = rows[name]
+    for name, code, oid in _ARRAYS:
+        size = np.dtype(code).itemsize
+        rec[f"{name}_len"] = 20 + n * (4 + size)
+        rec[f"{name}_head"] = (1, 0, oid, n, 1)
+        rec[name]["len"] = size
+        rec[name]["v"] = arrays[name]
+    return rec.tobytes()
+
+
 def write_blocks(
     conn: Connection,
     site_id: int,
@@ -66,51 +120,51 @@ def write_blocks(
     iou: np.ndarray,
     distance_m: np.ndarray,
 ) -> int:
-    """COPY a pair's links (sorted by view_a, view_b) as blocks; returns the number of blocks."""
+    """COPY a pair's links (sorted by view_a, view_b) as blocks; returns the number of blocks.
+
+    Blocks of equal length are encoded together, each group as one structured numpy array (no
+    per-row or per-element Python); a pair usually has two lengths, 360 and its last block's.
+    """
     view_a, view_b = np.asarray(view_a, dtype=np.int64), np.asarray(view_b, dtype=np.int64)
+    iou, distance_m = np.asarray(iou, dtype=np.float64), np.asarray(distance_m, dtype=np.float64)
     if len(view_a) == 0:
         return 0
     cuts = block_bounds(view_a, view_b)
     starts, counts = cuts[:-1], np.diff(cuts)
     m = len(starts)
-    a0, a1 = view_a[starts], view_a[cuts[1:] - 1]
-    b0, b1 = np.minimum.reduceat(view_b, starts), np.maximum.reduceat(view_b, starts)
+    a0, b0 = view_a[starts], np.minimum.reduceat(view_b, starts)
     block_of = np.repeat(np.arange(m), counts)
-    columns = [
-        int_column(site_id, m, "int4"),
-        int_column(visit_a, m, "int4"),
-        int_column(visit_b, m, "int4"),
-        int_column(np.arange(m), m, "int4"),
-        int_column(a0, m, "int8"),
-        int_column(a1, m, "int8"),
-        int_column(b0, m, "int8"),
-        int_column(b1, m, "int8"),
-        int_column(counts, m, "int4"),
-        float8_column(
-            np.maximum.reduceat(np.asarray(distance_m, dtype=np.float64), starts), nan_is_null=False
-        ),
-        array_column(view_a - a0[block_of], counts, "int2"),
-        array_column(view_b - b0[block_of], counts, "int4"),
-        array_column(np.asarray(iou, dtype=np.float64), counts, "float8"),
-        array_column(np.asarray(distance_m, dtype=np.float64), counts, "float8"),
-    ]
-    names = (
-        "site_id",
-        "visit_a",
-        "visit_b",
-        "block",
-        "view_a0",
-        "view_a1",
-        "view_b0",
-        "view_b1",
-        "n",
-        "max_distance_m",
-        "a_off",
-        "b_off",
-        "iou",
-        "distance_m",
-    )
-    return copy_binary(conn, "link_blocks", names, columns)
+    rows = {
+        "site_id": np.full(m, site_id),
+        "visit_a": np.full(m, visit_a),
+        "visit_b": np.full(m, visit_b),
+        "block": np.arange(m),
+        "view_a0": a0,
+        "view_a1": view_a[cuts[1:] - 1],
+        "view_b0": b0,
+        "view_b1": np.maximum.reduceat(view_b, starts),
+        "n": counts,
+        "max_distance_m": np.maximum.reduceat(distance_m, starts),
+    }
+    links = {
+        "a_off": view_a - a0[block_of],
+        "b_off": view_b - b0[block_of],
+        "iou": iou,
+        "distance_m": distance_m,
+    }
+    bodies = []
+    for n in np.unique(counts):
+        sel = np.flatnonzero(counts == n)
+        members = (starts[sel][:, None] + np.arange(n)[None, :]).ravel()
+        bodies.append(
+            _encode(
+                {k: v[sel] for k, v in rows.items()},
+                {k: v[members].reshape(len(sel), n) for k, v in links.items()},
+                int(n),
+            )
+        )
+    copy_encoded(conn, "link_blocks", _NAMES, bodies)
+    return m
 
 
 def delete_pair_blocks(conn: Connection, site_id: int, visit_a: int, visit_b: int) -> None:
