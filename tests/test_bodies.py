@@ -11,7 +11,7 @@ import io
 import json
 import math
 import socket
-import threading
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -625,7 +625,8 @@ def server(db_url: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Lo
 
 def _visit_on(server: LocalServer) -> int:
     with server.http() as c:
-        sid = c.post("/v1/sites", json={"name": f"wire-{threading.get_ident()}-{id(c)}"}).json()["id"]
+        # a fresh name each call: id(c) of a freed client can come back, and a site name is unique
+        sid = c.post("/v1/sites", json={"name": f"wire-{uuid.uuid4().hex}"}).json()["id"]
         return c.post(
             f"/v1/sites/{sid}/visits", json={"name": "v", "date": "2012-01-01", "camera": CAMERA}
         ).json()["id"]
