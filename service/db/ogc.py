@@ -29,9 +29,11 @@ from typing import Any
 
 from sqlalchemy import Connection, text
 
+from service.db.link_blocks import BLOCK_LINKS
 from service.domain.ogc_collections import COLLECTIONS
 
 DEFAULT_EXACT_COUNT_LIMIT = 100_000
+LINKS_COUNT_FACTOR = 10  # links are counted exactly while the selected blocks hold ≤ 10 × the limit
 MAX_SAFE_ID = 2**53 - 1  # JSON integers beyond this lose precision in JavaScript clients
 
 
@@ -74,6 +76,10 @@ class Source:
     # FROM clause when a bbox selects through the camera index: the same aliases and columns,
     # driven by the cameras in the box (links: only those cameras' links are unrolled)
     camera_from_sql: str | None = None
+    # links: a selection on these columns alone is counted from the blocks (sum of their sizes),
+    # and the planner's estimate is scaled by estimate_scale (it assumes 10 rows for an unnest)
+    block_columns: frozenset[str] = frozenset()
+    estimate_scale: float = 1.0
 
 
 def _links_source() -> Source:
@@ -116,6 +122,10 @@ def _links_source() -> Source:
         t1="GREATEST(a.timestamp, b.timestamp)",
         camera_alias="a",
         line_from_camera=True,
+        block_columns=frozenset(
+            {"l.site_id", "l.visit_a", "l.visit_b", "l.view_a0", "l.view_a1", "l.view_b0", "l.view_b1"}
+        ),
+        estimate_scale=BLOCK_LINKS / 10,
         camera_from_sql=(
             "views a JOIN LATERAL (SELECT k.site_id, k.visit_a, k.visit_b, k.block, p.lo - 1 + u.i AS ord, "
             "a.id AS view_a, k.view_b0 + u.b AS view_b, u.iou, u.distance_m, "
@@ -237,7 +247,7 @@ def _source(collection: str, flt: FeatureFilter | None) -> Source:
     """The collection's SQL for a selection: through the camera index when a bbox selects links."""
     src = SOURCES[collection]
     if flt is not None and flt.bbox is not None and src.camera_from_sql is not None:
-        return replace(src, from_sql=src.camera_from_sql)
+        return replace(src, from_sql=src.camera_from_sql, estimate_scale=1.0)  # slices, not blocks
     return src
 
 
@@ -470,6 +480,9 @@ def feature_page(
     return FeaturePage(features, max(matched, floor) if estimated else matched, estimated, has_more)
 
 
+_COLUMN = re.compile(r"\b[a-z_]\w*\.\w+")  # alias.column references of a clause
+
+
 def count_matched(
     conn: Connection,
     collection: str,
@@ -483,11 +496,26 @@ def count_matched(
     if w is None:
         return 0, False
     body = f"FROM {src.main if _main_only(src, w) else src.from_sql} WHERE {w.sql}"
-    plan = conn.execute(text(f"EXPLAIN (FORMAT JSON) SELECT 1 {body}"), w.params).scalar()
-    plan = json.loads(plan) if isinstance(plan, str) else plan
-    estimate = int(plan[0]["Plan"]["Plan Rows"])
-    if estimate > exact_count_limit:
-        return estimate, True
+    bound: int | None = None
+    if src.block_columns:
+        # The blocks selected by the block-level clauses hold at most sum(n) features; with no
+        # other clause that is the exact count, found without unrolling a block.
+        on_blocks = [c for c in w.clauses if set(_COLUMN.findall(c)) <= src.block_columns]
+        where_blocks = " AND ".join(on_blocks) or "true"
+        sql = f"SELECT coalesce(sum(l.n), 0) FROM link_blocks l WHERE {where_blocks}"
+        bound = int(conn.execute(text(sql), w.params).scalar() or 0)
+        if len(on_blocks) == len(w.clauses):
+            return bound, False
+    # links: counting unrolls at most ``bound`` links, cheap up to ten times the feature limit,
+    # while the planner's guess for a filtered unnest is poor
+    if bound is None or bound > LINKS_COUNT_FACTOR * exact_count_limit:
+        plan = conn.execute(text(f"EXPLAIN (FORMAT JSON) SELECT 1 {body}"), w.params).scalar()
+        plan = json.loads(plan) if isinstance(plan, str) else plan
+        estimate = int(plan[0]["Plan"]["Plan Rows"] * src.estimate_scale)
+        if bound is not None:
+            estimate = min(estimate, bound)
+        if estimate > exact_count_limit:
+            return estimate, True
     return int(conn.execute(text(f"SELECT count(*) {body}"), w.params).scalar() or 0), False
 
 
