@@ -54,7 +54,13 @@ def replace_footprints(
 
 
 def load_footprints(conn: Connection, site_id: int, visit_id: int) -> FootprintSet:
-    """A visit's footprints as arrays, sorted by view id; one bytea of fixed-width rows from the server."""
+    """A visit's footprints as arrays, sorted by view id, with their cameras' site-frame positions.
+
+    Two single-table reads (each one bytea of fixed-width rows), matched by view id in numpy. A
+    join of the two tables was planned as a nested loop with a join filter when a site's rows were
+    newer than the tables' statistics (the planner expected one row a side): 30 s for a
+    10,000-view visit in the million-view bench, against milliseconds.
+    """
     corner_cols = [
         (f"ST_{axis}(ST_PointN(ST_ExteriorRing(r.geom), {k}))", "float8")
         for k in range(1, 5)
@@ -62,27 +68,42 @@ def load_footprints(conn: Connection, site_id: int, visit_id: int) -> FootprintS
     ]
     rows = fetch_fixed_width(
         conn,
-        "SELECT f.view_id, f.geom, f.area_m2, f.width_m, v.north, v.east, "
-        "coalesce(v.altitude, 'NaN'::float8) AS altitude, ST_NPoints(f.geom) AS npoints "
-        "FROM footprints f JOIN views v ON v.site_id = f.site_id AND v.id = f.view_id "
+        "SELECT f.view_id, f.geom, f.area_m2, f.width_m, ST_NPoints(f.geom) AS npoints FROM footprints f "
         "WHERE f.site_id = %s AND f.visit_id = %s ORDER BY f.view_id",
         (site_id, visit_id),
         [
             ("r.view_id", "int8"),
             ("r.area_m2", "float8"),
             ("r.width_m", "float8"),
-            ("r.north", "float8"),
-            ("r.east", "float8"),
-            ("r.altitude", "float8"),
             ("r.npoints", "int4"),
             *corner_cols,
         ],
     )
-    if len(rows) and not np.all(rows["c6"] == 5):
+    cams = fetch_fixed_width(
+        conn,
+        "SELECT v.id, v.north, v.east, coalesce(v.altitude, 'NaN'::float8) AS altitude FROM views v "
+        "WHERE v.site_id = %s AND v.visit_id = %s ORDER BY v.id",
+        (site_id, visit_id),
+        [("r.id", "int8"), ("r.north", "float8"), ("r.east", "float8"), ("r.altitude", "float8")],
+    )
+    if len(rows) and not np.all(rows["c3"] == 5):
         raise ValueError("stored footprints must be quadrilaterals")
-    corners = np.stack([rows[f"c{7 + i}"] for i in range(8)], axis=1).astype(np.float64).reshape(-1, 4, 2)
-    f = lambda i: rows[f"c{i}"].astype(np.float64)  # noqa: E731
-    return FootprintSet(rows["c0"].astype(np.int64), corners, f(1), f(2), f(3), f(4), f(5))
+    view_ids = rows["c0"].astype(np.int64)
+    cam_ids = cams["c0"].astype(np.int64)
+    at = np.minimum(np.searchsorted(cam_ids, view_ids), max(len(cam_ids) - 1, 0))
+    if len(view_ids) and (len(cam_ids) == 0 or not np.array_equal(cam_ids[at], view_ids)):
+        raise ValueError("a stored footprint has no view of its visit")
+    corners = np.stack([rows[f"c{4 + i}"] for i in range(8)], axis=1).astype(np.float64).reshape(-1, 4, 2)
+    f = lambda arr: arr.astype(np.float64)  # noqa: E731
+    return FootprintSet(
+        view_ids,
+        corners,
+        f(rows["c1"]),
+        f(rows["c2"]),
+        f(cams["c1"][at]),
+        f(cams["c2"][at]),
+        f(cams["c3"][at]),
+    )
 
 
 def footprint_feature_rows(
