@@ -57,6 +57,10 @@ def upgrade() -> None:
         sa.Column("distance_m", ARRAY(sa.Float), nullable=False),
     )
     op.execute("ALTER TABLE link_blocks SET (toast_tuple_target = 8160)")
+    # No statistics of the arrays' elements: no query filters on them in SQL, and ANALYZE of
+    # 30,000 sampled blocks (10.8 M elements a column) took ~4 s of CPU each time autovacuum ran.
+    for column in ("a_off", "b_off", "iou", "distance_m"):
+        op.execute(f"ALTER TABLE link_blocks ALTER COLUMN {column} SET STATISTICS 0")
     # the blocks holding a view_a (the OGC links by bbox, from the cameras in the box)
     op.execute(
         "CREATE INDEX link_blocks_a_range ON link_blocks USING gist (int8range(view_a0, view_a1, '[]'))"
