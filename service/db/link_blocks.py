@@ -6,7 +6,7 @@ view_b) as four arrays: ``a_off`` (int2, view_a minus the block's first view_a),
 view_b minus the block's smallest view_b), ``iou`` and ``distance_m`` (float8, exactly the
 computed doubles). That is 22 bytes a link; a full block is 8,096 bytes, one row per 8 kB page,
 kept in line (``toast_tuple_target = 8160``, so nothing is compressed or moved out), so a stored
-link costs ~23 bytes on disk with the primary key included, against ~126 for a row per link.
+link costs ~23 bytes on disk with its indexes included, against ~126 for a row per link.
 
 The block's bounds (first and last view_a, smallest and largest view_b) and its longest camera
 distance are columns, so a view's links and the OGC API's longest link read the blocks that can
