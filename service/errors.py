@@ -90,5 +90,9 @@ class PayloadTooLarge(ServiceError):
     """A body over its configured limit."""
 
 
+class TooExpensive(InvalidInput):
+    """A read that ran past its statement timeout and was cancelled: narrower selections finish."""
+
+
 class Unavailable(ServiceError):
     """A dependency (the database) is down; the client should retry later."""

@@ -49,6 +49,11 @@ class Settings(BaseSettings):
     job_statement_timeout_s: float = Field(
         default=0.0, description="statement timeout inside a linking job's transaction (0: none)"
     )
+    read_statement_timeout_s: float = Field(
+        default=30.0,
+        ge=0.0,
+        description="statement timeout of an OGC API read (items, a feature, a tile); 0: none",
+    )
     cors_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list,
         description="origins allowed to call the API from a browser (JSON list or comma-separated); empty: CORS off",

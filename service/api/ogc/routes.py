@@ -162,7 +162,15 @@ def ogc_router(
         flt = _links_min_iou(c, q, params.feature_filter(c, q, _extra(c)), request.app.state.settings)
         limit = params.parse_int("limit", q.get("limit"), params.LIMIT_DEFAULT, 1, params.LIMIT_MAX)
         offset = params.parse_int("offset", q.get("offset"), 0, 0)
-        page = uc.feature_page(engine, c.id, flt, limit, offset, exact_count_limit)
+        page = uc.feature_page(
+            engine,
+            c.id,
+            flt,
+            limit,
+            offset,
+            exact_count_limit,
+            request.app.state.settings.read_statement_timeout_s,
+        )
         body = render.feature_collection(
             request.url, c, page.features, page.number_matched, limit, offset, page.has_more
         )
@@ -180,7 +188,7 @@ def ogc_router(
             fid = int(featureId)
         except ValueError:
             raise NotFound(f"{c.id} has no feature {featureId!r} (feature ids are integers)") from None
-        feature = uc.feature_by_id(engine, c.id, fid)
+        feature = uc.feature_by_id(engine, c.id, fid, request.app.state.settings.read_statement_timeout_s)
         if feature is None:
             raise NotFound(f"{c.id} has no feature {fid}")
         return Response(
@@ -231,7 +239,9 @@ def ogc_router(
         if flt.bbox is not None:
             raise params.bad("bbox", "a tile selects by its own bounds; bbox does not apply")
         limit = params.parse_int("limit", q.get("limit"), params.TILE_LIMIT_DEFAULT, 1, params.TILE_LIMIT_MAX)
-        data = uc.vector_tile(engine, c.id, z, x, row, flt, limit)
+        data = uc.vector_tile(
+            engine, c.id, z, x, row, flt, limit, request.app.state.settings.read_statement_timeout_s
+        )
         if not data:
             return Response(status_code=204)
         headers = {"Vary": "Accept-Encoding", "Accept-Ranges": "bytes"}
