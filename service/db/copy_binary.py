@@ -117,13 +117,14 @@ def float8_array_column(
     return BinaryColumn(matrix[keep], lengths)
 
 
-_ARRAY_ELEMENTS = {"int2": (21, ">i2", 2), "int4": (23, ">i4", 4), "float8": (FLOAT8_OID, ">f8", 8)}
+# element type of a one-dimensional array: (type OID, big-endian numpy code, bytes)
+ARRAY_ELEMENTS = {"int2": (21, ">i2", 2), "int4": (23, ">i4", 4), "float8": (FLOAT8_OID, ">f8", 8)}
 
 
 def array_elements(blob: bytes, counts: np.ndarray, kind: str) -> np.ndarray:
     """The elements of one-dimensional arrays in ``array_send`` form, back to back, concatenated:
     ``counts[i]`` elements in the i-th, no NULLs (kind int2, int4 or float8)."""
-    _, code, size = _ARRAY_ELEMENTS[kind]
+    _, code, size = ARRAY_ELEMENTS[kind]
     counts = np.asarray(counts, dtype=np.int64)
     data = np.frombuffer(blob, dtype=np.uint8)
     lengths = 20 + counts * (4 + size)

@@ -4,7 +4,7 @@
 A row of ``link_blocks`` holds consecutive links of the pair in their stored order (view_a, then
 view_b) as four arrays: ``a_off`` (int2, view_a minus the block's first view_a), ``b_off`` (int4,
 view_b minus the block's smallest view_b), ``iou`` and ``distance_m`` (float8, exactly the
-computed doubles). That is 22 bytes a link; a full block is 8,096 bytes, one row per 8 kB page,
+computed doubles). That is 22 bytes a link; a full block is 8,104 bytes, one row per 8 kB page,
 kept in line (``toast_tuple_target = 8160``, so nothing is compressed or moved out), so a stored
 link costs ~23 bytes on disk with its indexes included, against ~126 for a row per link.
 
@@ -22,9 +22,9 @@ import numpy as np
 from sqlalchemy import Connection, text
 
 from service.db.copy import driver_connection
-from service.db.copy_binary import array_elements, copy_encoded
+from service.db.copy_binary import ARRAY_ELEMENTS, array_elements, copy_encoded
 
-BLOCK_LINKS = 360  # 24 + 52 bytes of columns + 4 array headers (96) + 22·360 = 8,096 ≤ 8,160
+BLOCK_LINKS = 360  # tuple header 24 + columns 64 + 4 array headers 96 + 22·360 = 8,104 ≤ 8,160
 A_SPAN = 2**15 - 1  # view_a - view_a0 fits int2
 B_SPAN = 2**31 - 1  # view_b - view_b0 fits int4
 
@@ -56,29 +56,14 @@ def block_bounds(view_a: np.ndarray, view_b: np.ndarray, size: int = BLOCK_LINKS
     return np.asarray(cuts, dtype=np.int64)
 
 
-_NAMES = (
-    "site_id",
-    "visit_a",
-    "visit_b",
-    "block",
-    "view_a0",
-    "view_a1",
-    "view_b0",
-    "view_b1",
-    "n",
-    "max_distance_m",
-    "a_off",
-    "b_off",
-    "iou",
-    "distance_m",
-)
 _HEAD_FIELDS = [
     *((name, ">i4") for name in ("site_id", "visit_a", "visit_b", "block")),
     *((name, ">i8") for name in ("view_a0", "view_a1", "view_b0", "view_b1")),
     ("n", ">i4"),
     ("max_distance_m", ">f8"),
 ]
-_ARRAYS = (("a_off", ">i2", 21), ("b_off", ">i4", 23), ("iou", ">f8", 701), ("distance_m", ">f8", 701))
+_ARRAYS = (("a_off", "int2"), ("b_off", "int4"), ("iou", "float8"), ("distance_m", "float8"))
+_NAMES = tuple(name for name, _ in (*_HEAD_FIELDS, *_ARRAYS))  # the COPY's columns, in order
 
 
 def _row_dtype(n: int) -> np.dtype:  # type: ignore[type-arg]
@@ -87,7 +72,8 @@ def _row_dtype(n: int) -> np.dtype:  # type: ignore[type-arg]
     fields: list[tuple[str, object] | tuple[str, object, tuple[int]]] = [("nfields", ">i2")]
     for name, code in _HEAD_FIELDS:
         fields += [(f"{name}_len", ">i4"), (name, code)]
-    for name, code, _ in _ARRAYS:
+    for name, kind in _ARRAYS:
+        code = ARRAY_ELEMENTS[kind][1]
         fields += [(f"{name}_len", ">i4"), (f"{name}_head", ">i4", (5,))]  # ndim, hasnull, oid, dim, lb
         fields += [(name, np.dtype([("len", ">i4"), ("v", code)]), (n,))]
     return np.dtype(fields)  # type: ignore[arg-type]
@@ -101,8 +87,8 @@ def _encode(rows: dict[str, np.ndarray], arrays: dict[str, np.ndarray], n: int) 
     for name, code in _HEAD_FIELDS:
         rec[f"{name}_len"] = np.dtype(code).itemsize
         rec[name] = rows[name]
-    for name, code, oid in _ARRAYS:
-        size = np.dtype(code).itemsize
+    for name, kind in _ARRAYS:
+        oid, _, size = ARRAY_ELEMENTS[kind]
         rec[f"{name}_len"] = 20 + n * (4 + size)
         rec[f"{name}_head"] = (1, 0, oid, n, 1)
         rec[name]["len"] = size

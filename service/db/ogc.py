@@ -243,10 +243,10 @@ for _cid, _src in SOURCES.items():
     assert set(_src.props) == _declared, f"{_cid}: SQL properties differ from the catalogue"
 
 
-def _source(collection: str, flt: FeatureFilter | None) -> Source:
+def _source(collection: str, by_bbox: bool) -> Source:
     """The collection's SQL for a selection: through the camera index when a bbox selects links."""
     src = SOURCES[collection]
-    if flt is not None and flt.bbox is not None and src.camera_from_sql is not None:
+    if by_bbox and src.camera_from_sql is not None:
         return replace(src, from_sql=src.camera_from_sql, estimate_scale=1.0)  # slices, not blocks
     return src
 
@@ -465,7 +465,7 @@ def feature_page(
     exact_count_limit: int = DEFAULT_EXACT_COUNT_LIMIT,
 ) -> FeaturePage:
     """One page of features in the collection's stable order, with numberMatched (see the module)."""
-    src = _source(collection, flt)
+    src = _source(collection, flt.bbox is not None)
     w = _where(conn, collection, flt)
     if w is None:
         return FeaturePage([], 0, False, False)
@@ -491,7 +491,7 @@ def count_matched(
     where: _Where | None = None,
 ) -> tuple[int, bool]:
     """(number of matching features, whether it is the planner's estimate)."""
-    src = _source(collection, flt)
+    src = _source(collection, flt.bbox is not None)
     w = where or _where(conn, collection, flt)
     if w is None:
         return 0, False
@@ -525,7 +525,7 @@ def feature_by_id(
     """One feature (GeoJSON text) by its id, or None."""
     if feature_id < 0 or feature_id > MAX_SAFE_ID:
         return None
-    src = _source(collection, flt)
+    src = _source(collection, flt is not None and flt.bbox is not None)
     w = _where(conn, collection, flt or FeatureFilter(), feature_id=feature_id)
     if w is None:
         return None
@@ -611,7 +611,7 @@ def vector_tile(
     Features are selected on the tile grown by the tile buffer (so clipped outlines meet across
     tile edges) with the same filters as the items, in the items' order, at most ``limit``.
     """
-    src = _source(collection, FeatureFilter(bbox=(0.0, 0.0, 0.0, 0.0)))  # a tile is a bbox
+    src = _source(collection, by_bbox=True)  # a tile selects by its bounds
     x0, y0, x1, y1 = tile_bounds_lonlat(z, x, y)
     grow_x, grow_y = (x1 - x0) * TILE_BUFFER / TILE_EXTENT, (y1 - y0) * TILE_BUFFER / TILE_EXTENT
     box = (
@@ -650,7 +650,7 @@ def page_plan(
     conn: Connection, collection: str, flt: FeatureFilter, limit: int = 100, offset: int = 0
 ) -> str:
     """EXPLAIN of the items query (for checking index use)."""
-    src = _source(collection, flt)
+    src = _source(collection, flt.bbox is not None)
     w = _where(conn, collection, flt)
     if w is None:
         return ""
