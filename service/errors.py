@@ -9,7 +9,7 @@ helps a client act, the field, view, line or file it is about.
 from __future__ import annotations
 
 import math
-import unicodedata
+import re
 from typing import Any
 
 
@@ -29,15 +29,18 @@ def shown_number(value: Any) -> str:
     return repr(f)
 
 
+# Unicode categories Cc (U+0000-U+001F, U+007F-U+009F) and Cs (U+D800-U+DFFF), exactly: one regex
+# scan instead of a unicodedata lookup per character (names are checked for every ingested view).
+_CONTROL_OR_SURROGATE = re.compile("[\x00-\x1f\x7f-\x9f\ud800-\udfff]")
+
+
 def control_character(text: str) -> str | None:
     """The first control or unassigned-surrogate character of ``text`` as ``U+XXXX``, else None.
 
     NUL cannot be stored in PostgreSQL text at all; the other C0/C1 controls (tab and line breaks
     included) and lone surrogates break CSV, logs and file names, so names refuse them all."""
-    for ch in text:
-        if unicodedata.category(ch) in ("Cc", "Cs"):
-            return f"U+{ord(ch):04X}"
-    return None
+    found = _CONTROL_OR_SURROGATE.search(text)
+    return None if found is None else f"U+{ord(found.group()):04X}"
 
 
 class ServiceError(Exception):

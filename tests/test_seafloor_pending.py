@@ -90,3 +90,42 @@ def test_the_migration_queues_a_model_job_for_sites_that_hold_views(
     app = idle.app  # type: ignore[attr-defined]
     assert run_job(app.state.engine, app.state.settings, rows[0].id) == "succeeded"
     assert idle.get(f"/v1/sites/{site['id']}/seafloor").status_code == 200
+
+
+def test_queued_visits_rebuild_the_model_once_in_the_last_job(idle: httpx.Client) -> None:
+    """Three visits' linking jobs queued back to back: the first two leave the model to the next
+    queued job (it reads as not up to date, pending that job), the last builds it from every view."""
+    app = idle.app  # type: ignore[attr-defined]
+    engine, settings = app.state.engine, app.state.settings
+    sim = simulate_site("coral", seed=6, n_visits=3, views_per_visit=40, lat0=-21.0, lon0=151.0)
+    s = sites_uc.create_site(engine, "queued-visits", None)
+    jobs = []
+    for i, visit in enumerate(sim.visits):
+        v = sites_uc.create_visit(engine, s.id, f"v{i}", dt.date(2020 + i, 1, 1), sim.camera, sim.extrinsics)
+        jobs.append(views_uc.accept_views(engine, v.id, visit.views).job.job_id)
+    assert run_job(engine, settings, jobs[0]) == "succeeded"
+    first = idle.get(f"/v1/jobs/{jobs[0]}").json()["result"]["seafloor"]
+    assert first["built"] is False and first["rebuilt_by_job"] == jobs[1]
+    r = idle.get(f"/v1/sites/{s.id}/seafloor")
+    assert r.status_code == 409 and r.json()["detail"]["job_id"] == jobs[1]
+    assert run_job(engine, settings, jobs[1]) == "succeeded"
+    assert idle.get(f"/v1/jobs/{jobs[1]}").json()["result"]["seafloor"]["rebuilt_by_job"] == jobs[2]
+    assert run_job(engine, settings, jobs[2]) == "succeeded"
+    last = idle.get(f"/v1/jobs/{jobs[2]}").json()["result"]["seafloor"]
+    assert last["built"] is True and last["views"] == sum(len(v.views) for v in sim.visits)
+    r = idle.get(f"/v1/sites/{s.id}/seafloor")
+    assert r.status_code == 200 and r.json()["up_to_date"] is True and r.json()["pending_job_id"] is None
+
+    # With a model in place, a queued job leaves the stored one served, marked as behind.
+    again = views_uc.accept_views(engine, jobs_visit(engine, jobs[0]), sim.visits[1].views).job.job_id
+    after = views_uc.accept_views(engine, jobs_visit(engine, jobs[1]), sim.visits[2].views).job.job_id
+    assert run_job(engine, settings, again) == "succeeded"
+    r = idle.get(f"/v1/sites/{s.id}/seafloor")
+    assert r.status_code == 200 and r.json()["up_to_date"] is False and r.json()["pending_job_id"] == after
+    assert run_job(engine, settings, after) == "succeeded"
+    assert idle.get(f"/v1/sites/{s.id}/seafloor").json()["up_to_date"] is True
+
+
+def jobs_visit(engine: object, job_id: int) -> int:
+    with engine.connect() as conn:  # type: ignore[attr-defined]
+        return int(conn.execute(text("SELECT visit_id FROM jobs WHERE id = :j"), {"j": job_id}).scalar_one())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -54,25 +55,24 @@ def poll_job(
 
 
 def views_payload(views: ViewTable) -> list[dict[str, Any]]:
-    """A ViewTable as the JSON views of ``POST /v1/visits/{id}/views``."""
+    """A ViewTable as the JSON views of ``POST /v1/visits/{id}/views``.
+
+    Columns become Python floats once each (``tolist``), not one numpy scalar at a time."""
+    columns = {
+        name: getattr(views, name).tolist() for name in ("lat", "lon", "depth", "roll", "pitch", "heading")
+    }
+    timestamp = None if views.timestamp is None else views.timestamp.tolist()
+    altitude = views.altitude.tolist()
+    ranges = None if views.corner_ranges is None else views.corner_ranges.tolist()
     out = []
-    ranges = views.corner_ranges
     for i, name in enumerate(views.image):
-        v: dict[str, Any] = {
-            "image": name,
-            "lat": float(views.lat[i]),
-            "lon": float(views.lon[i]),
-            "depth": float(views.depth[i]),
-            "roll": float(views.roll[i]),
-            "pitch": float(views.pitch[i]),
-            "heading": float(views.heading[i]),
-        }
-        if views.timestamp is not None and np.isfinite(views.timestamp[i]):
-            v["timestamp"] = float(views.timestamp[i])
-        if np.isfinite(views.altitude[i]):
-            v["altitude"] = float(views.altitude[i])
-        if ranges is not None and np.isfinite(ranges[i]).all():
-            v["corner_ranges"] = [float(x) for x in ranges[i]]
+        v: dict[str, Any] = {"image": name, **{k: c[i] for k, c in columns.items()}}
+        if timestamp is not None and math.isfinite(timestamp[i]):
+            v["timestamp"] = timestamp[i]
+        if math.isfinite(altitude[i]):
+            v["altitude"] = altitude[i]
+        if ranges is not None and all(math.isfinite(x) for x in ranges[i]):
+            v["corner_ranges"] = ranges[i]
         out.append(v)
     return out
 

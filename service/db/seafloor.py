@@ -102,6 +102,17 @@ def pending_model_job(conn: Connection, site_id: int) -> int | None:
     ).scalar()
 
 
+def next_model_job(conn: Connection, site_id: int) -> int | None:
+    """The oldest queued (not yet started) job of the site whose end rebuilds its model, or None.
+
+    Jobs of one site run one at a time in id order, so such a job starts after the caller's job
+    commits and rebuilds the model from every visit as they are then."""
+    return conn.execute(
+        text("SELECT min(id) FROM jobs WHERE site_id = :s AND status = 'queued' AND kind = ANY(:k)"),
+        {"s": site_id, "k": list(MODEL_JOB_KINDS)},
+    ).scalar()
+
+
 def queued_model_job(conn: Connection, site_id: int) -> int | None:
     """A queued (not yet started) ``seafloor_model`` job of the site, row-locked, or None: a new
     request joins it (the lock makes the worker's start wait for the request's commit)."""

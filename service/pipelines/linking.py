@@ -3,7 +3,8 @@
 Reads like the method (the paper, "Estimating Image Seafloor Footprints" then "Evaluation
 Protocol"): load the views → compute the footprints → store them with the visit's coverage →
 for each other visit of the site: candidate pairs (an in-memory STRtree by default), exact IoU,
-keep IoU > the stored floor, store with the pair's statistics → rebuild the site's seafloor model.
+keep IoU > the stored floor, store with the pair's statistics → rebuild the site's seafloor model
+(left to the next queued job of the site when there is one).
 Every step replaces what it writes, so a retried (crashed) job leaves no duplicates
 (docs/architecture.md, "How a job runs").
 """
@@ -32,7 +33,7 @@ from service.db.views import load_views
 from service.domain.jobs import Progress, SubmittedJob
 from service.geometry import polygon_iou, seafloor
 from service.geometry.footprints import footprints_for_views
-from service.pipelines.seafloor import rebuild_seafloor
+from service.pipelines.seafloor import rebuild_or_leave_to_next
 from service.settings import Settings
 
 
@@ -93,7 +94,7 @@ def process_visit(engine: Engine, settings: Settings, visit_id: int, progress: P
             pairs.append({"visit_id": other, "links": n})
             progress(0.3 + 0.65 * (i + 1) / len(others), f"linked to visit {other}: {n} links")
         progress(0.96, "rebuilding the site's seafloor model")
-        seafloor = rebuild_seafloor(conn, visit.site_id)
+        seafloor = rebuild_or_leave_to_next(conn, visit.site_id)
         set_linked_version(conn, visit_id, version)
         progress(0.98, "committing footprints, links and the seafloor model")
     return {

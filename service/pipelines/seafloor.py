@@ -5,7 +5,8 @@ and nadir point; the paper's inverse projection, eqs. inverse_projective_mapping
 transform_point_camera_to_local). It is rebuilt:
 
 - by the linking job (``process_visit``) as its last step, in the job's transaction, so the model
-  always belongs to the footprints and links readers see;
+  belongs to the footprints and links readers see; when another job of the site is already
+  queued, the last of them rebuilds it once (:func:`rebuild_or_leave_to_next`);
 - by a ``seafloor_model`` job (``POST /v1/sites/{id}/seafloor``, and after a visit is deleted).
 
 Jobs of one site run one at a time, so two rebuilds never race. A rebuild keeps the site's cell
@@ -102,6 +103,25 @@ def rebuild_seafloor(
         "views": model.n_views,
         "modelled_area_m2": model.modelled_area_m2,
     }
+
+
+def rebuild_or_leave_to_next(conn: Connection, site_id: int) -> dict[str, Any]:
+    """The last step of a job that changed a site's views (``process_visit``): rebuild the model,
+    unless a queued job of the site will rebuild it anyway.
+
+    Visits posted one after another queue one linking job each; a rebuild per job would grid the
+    site's views once per visit (quadratic in the visits). The queued job starts after this one
+    commits (jobs of a site run one at a time) and rebuilds from every visit, so meanwhile the
+    model reads as not up to date with that job pending (``seafloor_state``). Should that job fail,
+    the model stays behind until a re-send or ``POST /v1/sites/{id}/seafloor`` rebuilds it."""
+    later = store.next_model_job(conn, site_id)
+    if later is not None:
+        return {
+            "built": False,
+            "rebuilt_by_job": later,
+            "reason": f"job {later} of this site is queued and rebuilds the model from every visit",
+        }
+    return rebuild_seafloor(conn, site_id)
 
 
 def run_seafloor_job(
