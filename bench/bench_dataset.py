@@ -16,6 +16,7 @@ import argparse
 import sys
 import tempfile
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 from sqlalchemy import text
@@ -23,7 +24,16 @@ from sqlalchemy import text
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.bench_linking import NAIVE_SQL
-from bench.common import Row, api_server, engine, fresh_database, machine, print_rows
+from bench.common import (
+    Row,
+    api_server,
+    engine,
+    fresh_database,
+    machine,
+    print_rows,
+    start_worker,
+    stop_processes,
+)
 from service.client.api import BenthicClient
 from service.pipelines.benchmark import temporal_pairs
 from service.simulation.survey import paper_scale
@@ -33,6 +43,12 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scale", type=float, default=1.0, help="multiplies the paper's per-visit view counts")
     ap.add_argument("--concurrency", type=int, default=2, help="jobs the server's worker runs at once")
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        help="separate benthic worker processes (0: the server's in-process worker runs the jobs)",
+    )
     ap.add_argument("--no-baseline", action="store_true")
     args = ap.parse_args()
     t = time.perf_counter()
@@ -42,10 +58,14 @@ def main() -> None:
     )
     url = fresh_database("benthic_bench_dataset")
     times: dict[str, float] = {}
-    with (
-        tempfile.TemporaryDirectory() as data,
-        api_server(url, data, "--concurrency", str(args.concurrency)) as (base, key),
-    ):
+    with tempfile.TemporaryDirectory() as data, ExitStack() as stack:
+        if args.workers:
+            workers = [start_worker(url, data, Path(data) / f"worker-{k}.log") for k in range(args.workers)]
+            stack.callback(stop_processes, workers)
+            serve_args: tuple[str, ...] = ("--no-worker",)
+        else:
+            serve_args = ("--concurrency", str(args.concurrency))
+        base, key = stack.enter_context(api_server(url, data, *serve_args))
         api = BenthicClient(base, key)
         visit_ids: dict[str, list[tuple[int, str, object]]] = {}
         t0 = time.perf_counter()

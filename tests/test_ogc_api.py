@@ -363,8 +363,8 @@ def test_number_matched_uses_the_planner_estimate_above_the_threshold(data: Data
             box = part_of_site(data, (0.5, 0.52), (0.5, 0.52))
             small_box = db.FeatureFilter(bbox=box)
             assert "footprints_geom_gist" in db.page_plan(conn, "footprints", small_box)
-            assert "views_camera_gist" in db.page_plan(conn, "cameras", small_box)
-            assert "views_camera_gist" in db.page_plan(conn, "links", small_box)
+            assert "views_camera_spgist" in db.page_plan(conn, "cameras", small_box)
+            assert "views_camera_spgist" in db.page_plan(conn, "links", small_box)
     finally:
         engine.dispose()
 

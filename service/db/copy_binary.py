@@ -228,7 +228,15 @@ def copy_encoded(conn: Connection, table: str, names: Sequence[str], bodies: Seq
         cp.write(TRAILER)
 
 
-_SEND = {"int4": ("int4send", ">i4"), "int8": ("int8send", ">i8"), "float8": ("float8send", ">f8")}
+# type -> (the send function, numpy dtype); "quad_wkb" is a polygon's NDR WKB of one ring of five
+# points, 77 bytes: byte order, type, rings, points (13 bytes), then x, y of each point (little-endian).
+_SEND: dict[str, tuple[str, Any]] = {
+    "int4": ("int4send", ">i4"),
+    "int8": ("int8send", ">i8"),
+    "float8": ("float8send", ">f8"),
+    "quad_wkb": ("", "V77"),
+}
+QUAD_WKB_HEADER = bytes([1, 3, 0, 0, 0, 1, 0, 0, 0, 5, 0, 0, 0])  # NDR, Polygon, 1 ring, 5 points
 
 
 def fetch_fixed_width(
@@ -240,7 +248,7 @@ def fetch_fixed_width(
     concatenates each row's binary ``send`` form (``string_agg``), so 300,000 rows arrive in one
     value instead of 300,000 Python tuples. NULLs are not allowed.
     """
-    exprs = " || ".join(f"{_SEND[kind][0]}({expr})" for expr, kind in columns)
+    exprs = " || ".join(f"{_SEND[kind][0]}({expr})" for expr, kind in columns)  # "" sends the bytea as is
     dtype = np.dtype([(f"c{i}", _SEND[kind][1]) for i, (_, kind) in enumerate(columns)])
     pg = driver_connection(conn)
     with pg.cursor(binary=True) as cur:

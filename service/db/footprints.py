@@ -7,6 +7,7 @@ import shapely
 from sqlalchemy import Connection, text
 
 from service.db.copy_binary import (
+    QUAD_WKB_HEADER,
     bytes_column,
     copy_binary,
     fetch_fixed_width,
@@ -61,22 +62,17 @@ def load_footprints(conn: Connection, site_id: int, visit_id: int) -> FootprintS
     newer than the tables' statistics (the planner expected one row a side): 30 s for a
     10,000-view visit in the million-view bench, against milliseconds.
     """
-    corner_cols = [
-        (f"ST_{axis}(ST_PointN(ST_ExteriorRing(r.geom), {k}))", "float8")
-        for k in range(1, 5)
-        for axis in ("X", "Y")
-    ]
     rows = fetch_fixed_width(
         conn,
-        "SELECT f.view_id, f.geom, f.area_m2, f.width_m, ST_NPoints(f.geom) AS npoints FROM footprints f "
+        "SELECT f.view_id, f.area_m2, f.width_m, ST_AsBinary(f.geom, 'NDR') AS wkb FROM footprints f "
         "WHERE f.site_id = %s AND f.visit_id = %s ORDER BY f.view_id",
         (site_id, visit_id),
         [
             ("r.view_id", "int8"),
             ("r.area_m2", "float8"),
             ("r.width_m", "float8"),
-            ("r.npoints", "int4"),
-            *corner_cols,
+            # a quadrilateral's WKB is 77 bytes; any other is padded or cut to 77, and refused below
+            ("substring(r.wkb || decode(repeat('00', 77), 'hex') from 1 for 77)", "quad_wkb"),
         ],
     )
     cams = fetch_fixed_width(
@@ -86,14 +82,15 @@ def load_footprints(conn: Connection, site_id: int, visit_id: int) -> FootprintS
         (site_id, visit_id),
         [("r.id", "int8"), ("r.north", "float8"), ("r.east", "float8"), ("r.altitude", "float8")],
     )
-    if len(rows) and not np.all(rows["c3"] == 5):
+    wkb = np.frombuffer(rows["c3"].tobytes(), dtype=np.uint8).reshape(-1, 77)
+    if len(rows) and not (wkb[:, :13] == np.frombuffer(QUAD_WKB_HEADER, dtype=np.uint8)).all():
         raise ValueError("stored footprints must be quadrilaterals")
     view_ids = rows["c0"].astype(np.int64)
     cam_ids = cams["c0"].astype(np.int64)
     at = np.minimum(np.searchsorted(cam_ids, view_ids), max(len(cam_ids) - 1, 0))
     if len(view_ids) and (len(cam_ids) == 0 or not np.array_equal(cam_ids[at], view_ids)):
         raise ValueError("a stored footprint has no view of its visit")
-    corners = np.stack([rows[f"c{4 + i}"] for i in range(8)], axis=1).astype(np.float64).reshape(-1, 4, 2)
+    corners = np.ascontiguousarray(wkb[:, 13:77]).view("<f8").reshape(-1, 4, 2).astype(np.float64)
     f = lambda arr: arr.astype(np.float64)  # noqa: E731
     return FootprintSet(
         view_ids,

@@ -21,7 +21,7 @@ from service.db.copy_binary import fetch_fixed_width
 from service.db.coverage import load_coverage
 from service.db.footprints import load_footprints
 from service.db.link_blocks import delete_pair_blocks, read_blocks, write_blocks
-from service.geometry.linking import FootprintLinks, candidate_pairs_memory, link_footprints
+from service.geometry.linking import FootprintLinks, FootprintSet, candidate_pairs_memory, link_footprints
 from service.geometry.pair_statistics import VisitSummary, coverage_overlap, link_summary
 
 
@@ -57,14 +57,19 @@ def compute_pair_links(
     *,
     candidates: str = "memory",
     summary_min_iou: float = 0.07,
+    footprints_x: FootprintSet | None = None,
 ) -> int:
     """Recompute and replace the links of a visit pair (caller holds the transaction).
 
     ``candidates``: ``memory`` (default; an STRtree of exact boxes) or ``gist`` (the GiST index).
     The pair's statistics parts are stored at ``summary_min_iou`` (the default threshold).
+    ``footprints_x``: ``visit_x``'s stored footprints, when the caller has already loaded them
+    (a linking job links its visit to every other one).
     """
     va, vb = ordered(visit_x, visit_y)
-    fa, fb = load_footprints(conn, site_id, va), load_footprints(conn, site_id, vb)
+    fx = footprints_x if footprints_x is not None else load_footprints(conn, site_id, visit_x)
+    fy = load_footprints(conn, site_id, visit_y)
+    fa, fb = (fx, fy) if va == visit_x else (fy, fx)
     if candidates == "gist":
         cand_a, cand_b = candidate_pairs_gist(conn, site_id, va, vb)
         ia, ib = np.searchsorted(fa.view_ids, cand_a), np.searchsorted(fb.view_ids, cand_b)

@@ -87,10 +87,10 @@ class View(Base):
         UniqueConstraint("site_id", "visit_id", "key"),  # a media key names one view of a visit (0010)
         ForeignKeyConstraint(["site_id", "visit_id"], ["visits.site_id", "visits.id"], ondelete="CASCADE"),
         Index("views_visit_idx", "visit_id"),
-        Index(  # camera positions as points, for the OGC API's bbox selections (migration 0005)
-            "views_camera_gist",
+        Index(  # camera positions as points, for bbox selections (migrations 0005, 0015)
+            "views_camera_spgist",
             text("ST_SetSRID(ST_MakePoint(lon, lat), 4326)"),
-            postgresql_using="gist",
+            postgresql_using="spgist",
         ),
         Index("views_id_idx", "id"),  # a view by id alone, for the Squidle+-style /api (0010)
     )

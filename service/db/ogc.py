@@ -38,7 +38,7 @@ MAX_SAFE_ID = 2**53 - 1  # JSON integers beyond this lose precision in JavaScrip
 
 
 def camera_point(alias: str) -> str:
-    """The camera position as a WGS84 point; exactly the expression of the ``views_camera_gist`` index."""
+    """The camera position as a WGS84 point; exactly the expression of the ``views_camera_spgist`` index."""
     return f"ST_SetSRID(ST_MakePoint({alias}.lon, {alias}.lat), 4326)"
 
 

@@ -8,7 +8,7 @@ visit's name.
 
 These are reads across sites (docs/scaling.md, "Reads across sites"): a search that names no
 deployment or campaign looks at every site's views. Each is one page (``LIMIT``) plus a count;
-a ``deployment_id`` filter uses ``views_visit_idx``, ``geo_in_bbox`` the ``views_camera_gist``
+a ``deployment_id`` filter uses ``views_visit_idx``, ``geo_in_bbox`` the ``views_camera_spgist``
 index (the expression is the OGC API's :func:`~service.db.ogc.camera_point`), a media id
 ``views_id_idx``. A key limited to sites sees only those (``site_ids``).
 
@@ -135,7 +135,7 @@ def _view_time(v: FromClause) -> Any:
 
 
 def _camera_point(v: FromClause) -> Any:
-    """Exactly the expression of the ``views_camera_gist`` index (service.db.ogc.camera_point)."""
+    """Exactly the expression of the ``views_camera_spgist`` index (service.db.ogc.camera_point)."""
     return func.ST_SetSRID(func.ST_MakePoint(v.c.lon, v.c.lat), 4326)
 
 

@@ -81,6 +81,7 @@ def process_visit(engine: Engine, settings: Settings, visit_id: int, progress: P
         if settings.test_pause_after_footprints_s:
             time.sleep(settings.test_pause_after_footprints_s)
         pairs = []
+        own = footprint_store.load_footprints(conn, visit.site_id, visit_id) if others else None
         for i, other in enumerate(others):
             n = link_store.compute_pair_links(
                 conn,
@@ -90,6 +91,7 @@ def process_visit(engine: Engine, settings: Settings, visit_id: int, progress: P
                 settings.stored_min_iou,
                 candidates=settings.link_candidates,
                 summary_min_iou=settings.default_min_iou,
+                footprints_x=own,
             )
             pairs.append({"visit_id": other, "links": n})
             progress(0.3 + 0.65 * (i + 1) / len(others), f"linked to visit {other}: {n} links")
