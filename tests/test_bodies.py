@@ -388,6 +388,80 @@ def test_views_body_parser_agrees_with_pydantic_at_any_chunk_size(chunk: int) ->
     assert _table_rows(parse_views_body(io.BytesIO(body), chunk)) == _parsed_by_pydantic(body)
 
 
+def _big_body(side: int = 20, tricky: bool = True) -> list[dict]:
+    """side² views, enough for runs of views to be validated together. ``tricky`` names hold
+    braces, brackets and commas, so a '}' inside a string sits where a run could end."""
+    views = make_views("run", 3, n=side)
+    for i, v in enumerate(views):
+        if tricky:
+            v["image"] = f'img {i} }}, {{"image": "x"}}] {{'
+        if i % 3 == 0:
+            v["corner_ranges"] = [2.0 + i / 1000, 2.1, 2.2, 2.3]
+        if i % 5 == 0:
+            v.pop("altitude")
+    return views
+
+
+@pytest.mark.parametrize("tricky", [False, True])
+@pytest.mark.parametrize("chunk", [7, 1000, 5000, 1 << 20])
+def test_runs_of_views_parse_as_one_by_one_decoding_and_pydantic_do(
+    chunk: int, tricky: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import service.api.views_body as views_body
+
+    body = json.dumps({"views": _big_body(tricky=tricky)}, indent=1).encode()
+    in_runs: list[int] = []
+    run = views_body._run_of_valid_views
+
+    def counted(text: object) -> tuple[list, int]:
+        views, tried_to = run(text)  # type: ignore[arg-type]
+        in_runs.append(len(views))
+        return views, tried_to
+
+    monkeypatch.setattr(views_body, "_run_of_valid_views", counted)
+    fast = parse_views_body(io.BytesIO(body), chunk)
+    assert _table_rows(fast) == _parsed_by_pydantic(body)
+    if chunk >= 5000 and not tricky:  # a chunk holds runs long enough to be validated together
+        assert sum(in_runs) > len(fast.image) / 2, in_runs
+    monkeypatch.setattr(views_body, "FAST_RUN_CHARS", 1 << 62)  # one view at a time only
+    slow = parse_views_body(io.BytesIO(body), chunk)
+    for name in ("lat", "lon", "depth", "heading", "altitude", "timestamp", "corner_ranges"):
+        assert getattr(fast, name).tobytes() == getattr(slow, name).tobytes(), name
+    assert list(fast.image) == list(slow.image)
+
+
+@pytest.mark.parametrize(
+    ("mutate", "needle"),
+    [
+        (lambda views: views[250].update(lat=float("nan")), '"field": "views.250.lat"'),
+        (lambda views: views[300].update(extra=1), '"field": "views.300.extra"'),
+        (lambda views: views[399].update(image="bad\u0007"), '"field": "views.399.image"'),
+    ],
+)
+def test_a_bad_view_inside_a_run_is_refused_by_its_index(mutate: object, needle: str) -> None:
+    from service.api.errors import BodyValidationError
+
+    views = _big_body()
+    mutate(views)  # type: ignore[operator]
+    body = json.dumps({"views": views}).replace("\\\\u0007", "\\u0007").encode()
+    for chunk in (64, 1 << 20):
+        with pytest.raises(BodyValidationError) as exc:
+            parse_views_body(io.BytesIO(body), chunk)
+        shown = json.dumps(exc.value.detail())
+        assert needle in shown, (chunk, shown)
+
+
+def test_invalid_json_after_many_views_names_its_line_and_column() -> None:
+    text = json.dumps({"views": _big_body()}, indent=1)
+    at = text.rindex('"lat"')
+    body = (text[:at] + '"lat": 1,, ' + text[at:]).encode()
+    line = text[:at].count("\n") + 1
+    for chunk in (64, 1 << 20):
+        with pytest.raises(ViewInputError) as exc:
+            parse_views_body(io.BytesIO(body), chunk)
+        assert f"line {line} column" in exc.value.message, exc.value.message
+
+
 @pytest.mark.parametrize(
     ("body", "needle"),
     [

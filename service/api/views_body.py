@@ -24,7 +24,7 @@ from array import array
 from typing import IO, Any
 
 import numpy as np
-from pydantic import ValidationError
+from pydantic import TypeAdapter, ValidationError
 
 from service.api.errors import BodyValidationError
 from service.api.schemas import ViewIn
@@ -32,6 +32,7 @@ from service.db.views import PORTAL_COLUMNS
 from service.domain.views import ViewInputError, ViewTable
 
 CHUNK_BYTES = 1 << 20
+FAST_RUN_CHARS = 4096  # shorter runs of views are decoded one by one
 MAX_VIEW_CHARS = 1 << 20  # a view is a name of at most 1,000 characters and a few numbers
 _WS = re.compile(r"[ \t\n\r]*")
 _FLOATS = ("lat", "lon", "depth", "roll", "pitch", "heading")
@@ -40,6 +41,7 @@ _FLOATS = ("lat", "lon", "depth", "roll", "pitch", "heading")
 # NaN and Infinity (not JSON, but common) are decoded as floats, so pydantic refuses them naming the
 # field and the view ("Input should be a finite number"), as pydantic's own JSON parser does.
 _DECODER = json.JSONDecoder()
+_VIEW_LIST = TypeAdapter(list[ViewIn])
 
 
 class _Text:
@@ -50,6 +52,7 @@ class _Text:
         self.decoder = codecs.getincrementaldecoder("utf-8")()
         self.buf = ""
         self.pos = 0
+        self.dropped = 0  # characters dropped before buf[0]: dropped + pos is an absolute position
         self.lines_before = 0  # newlines in the dropped text
         self.column_before = 0  # characters after the last dropped newline
         self.eof = False
@@ -74,6 +77,7 @@ class _Text:
         self.column_before = (
             len(dropped) - dropped.rfind("\n") - 1 if newlines else self.column_before + len(dropped)
         )
+        self.dropped += self.pos
         self.buf, self.pos = self.buf[self.pos :] + text, 0
         self.eof = not raw
         return True
@@ -254,7 +258,19 @@ def _read_views(text: _Text, columns: _Columns, errors: list[dict[str, Any]], im
         text.pos += 1
         return
     index = 0
+    fast_from = 0  # absolute position before which a run was tried and failed: one view at a time
     while True:
+        # once a view is refused, every later one is checked alone (exact errors)
+        if not errors and text.dropped + text.pos >= fast_from:
+            fast, tried_to = _run_of_valid_views(text)
+            fast_from = text.dropped + tried_to
+            if fast:
+                for view in fast:
+                    columns.add(view)
+                index += len(fast)
+                if _after_view(text):
+                    continue
+                return
         view = text.value(MAX_VIEW_CHARS)
         try:
             columns.add(ViewIn.model_validate(view))
@@ -265,9 +281,44 @@ def _read_views(text: _Text, columns: _Columns, errors: list[dict[str, Any]], im
             if len(errors) >= MAX_REPORTED_ERRORS:
                 raise BodyValidationError.from_errors(errors[:MAX_REPORTED_ERRORS], images) from None
         index += 1
-        nxt = text.skip_ws()
-        if nxt == ",":
-            text.pos += 1
+        if _after_view(text):
             continue
-        text.expect("]", "',' or ']' after a view")
         return
+
+
+def _after_view(text: _Text) -> bool:
+    """Past the separator after a view: True after ',' (another view follows), False after ']'."""
+    if text.skip_ws() == ",":
+        text.pos += 1
+        return True
+    text.expect("]", "',' or ']' after a view")
+    return False
+
+
+def _run_of_valid_views(text: _Text) -> tuple[list[ViewIn], int]:
+    """The views from the cursor to the last complete one in the decoded text, validated by one
+    pydantic call on their JSON (parsed and checked in pydantic-core, no Python dicts), with the
+    cursor moved past them; [] when that run is short or not all valid views. Also returned: the
+    end of the text tried, before which no run is tried again (each character is tried once).
+
+    The run ends at a ``}`` followed by ``,`` or ``]``. A ``}`` inside a string cannot end a run
+    that parses: the text before it would end inside that string. So any run that validates is
+    exactly the views one-by-one decoding would find; any other goes the one-by-one way, which
+    gives the exact refusal."""
+    buf, start = text.buf, text.pos
+    end = buf.rfind("}", start)
+    for _ in range(3):  # the last '}' of a chunk may be cut off from its separator
+        if end < 0 or end - start < FAST_RUN_CHARS:
+            return [], start  # too short: tried again once more text is decoded
+        after = _WS.match(buf, end + 1).end()  # type: ignore[union-attr]
+        if after < len(buf) and buf[after] in ",]":
+            break
+        end = buf.rfind("}", start, end)
+    else:
+        return [], len(buf)
+    try:
+        views = _VIEW_LIST.validate_json("[" + buf[start : end + 1] + "]")
+    except ValidationError:
+        return [], end + 1
+    text.pos = end + 1
+    return views, end + 1
