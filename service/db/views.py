@@ -82,6 +82,8 @@ def upsert_views(
     conn: Connection, site_id: int, visit_id: int, views: ViewTable, frame: LocalFrame
 ) -> UpsertResult:
     """Insert new views and update changed ones, keyed by (visit, image); one COPY, one statement.
+    The caller holds the visit's lock (``lock_visit``) or has just created the visit, so a visit
+    without views stays so until the INSERT.
 
     The COPY is encoded column-wise in binary (:mod:`service.db.copy_binary`): NaN timestamps and
     altitudes are NULL, corner ranges keep NULL elements for unknown corners (NULL when none is
@@ -124,6 +126,19 @@ def upsert_views(
     copy_binary(conn, "incoming_view_rows", _UPSERTED, columns)
     _refuse_taken_keys(conn, site_id, visit_id)
     cols = ", ".join(_UPSERTED)
+    first = conn.execute(
+        text("SELECT NOT EXISTS (SELECT 1 FROM views WHERE site_id = :s AND visit_id = :v)"),
+        {"s": site_id, "v": visit_id},
+    ).scalar_one()
+    if first:  # a visit's first views: a plain INSERT (ON CONFLICT's speculative insert costs ~30 % more)
+        conn.execute(
+            text(
+                f"INSERT INTO views (site_id, visit_id, {cols}) SELECT :s, :v, {cols} FROM incoming_view_rows"
+            ),
+            {"s": site_id, "v": visit_id},
+        )
+        bump_content_version(conn, visit_id)
+        return UpsertResult(n, 0, 0)
     excluded = ", ".join(f"EXCLUDED.{c}" for c in _UPSERTED[1:])
     current = ", ".join(f"views.{c}" for c in _COMPARED)
     incoming = ", ".join(f"EXCLUDED.{c}" for c in _COMPARED)
