@@ -1,9 +1,13 @@
-"""A JSON views body (``{"views": [...]}``) parsed view by view from its spooled file.
+"""A JSON views body (``{"views": [...]}``) parsed in runs of views from its spooled file.
 
-The body is never held in memory whole, and never twice: text is decoded 1 MiB at a time, each
-view is decoded by the standard library's C scanner (``json.JSONDecoder.raw_decode``), checked
-with the pydantic :class:`~service.api.schemas.ViewIn` and appended to the columns of a
-:class:`ViewTable`. Memory is the columns plus one chunk of text.
+The body is never held in memory whole, and never twice: text is decoded 1 MiB at a time. The
+views from the cursor to the last complete one of the decoded text are validated as one run, by
+one pydantic-core call on their JSON (:func:`_run_of_valid_views`; 0.81 s against 1.40 s view by
+view for the 47,022 views of the paper-scale dataset). Where a run does not validate, views are
+decoded one at a time by the standard library's C scanner (``json.JSONDecoder.raw_decode``) and
+checked with the pydantic :class:`~service.api.schemas.ViewIn`, which names the exact problem.
+Either way they are appended to the columns of a :class:`ViewTable`. Memory is the columns plus
+one chunk of text.
 
 Why not a streaming parser such as ``ijson``: its item stream cannot see the top-level object's
 other keys in the same pass (``ViewsIn`` forbids them), so exactness would need a second full
