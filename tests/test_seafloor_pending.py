@@ -129,3 +129,45 @@ def test_queued_visits_rebuild_the_model_once_in_the_last_job(idle: httpx.Client
 def jobs_visit(engine: object, job_id: int) -> int:
     with engine.connect() as conn:  # type: ignore[attr-defined]
         return int(conn.execute(text("SELECT visit_id FROM jobs WHERE id = :j"), {"j": job_id}).scalar_one())
+
+
+def test_a_failed_job_that_others_left_the_rebuild_to_queues_a_model_job(
+    idle: httpx.Client, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Visit 1's job leaves the rebuild to visit 2's; visit 2's job fails (rolled back), so a
+    ``seafloor_model`` job row is queued for the workers' sweep to defer; it builds from every view."""
+    from service.pipelines import jobs as jobs_uc
+
+    app = idle.app  # type: ignore[attr-defined]
+    engine, settings = app.state.engine, app.state.settings
+    sim = simulate_site("coral", seed=7, n_visits=2, views_per_visit=40, lat0=-22.0, lon0=152.0)
+    s = sites_uc.create_site(engine, "failed-next", None)
+    jobs = []
+    for i, visit in enumerate(sim.visits):
+        v = sites_uc.create_visit(engine, s.id, f"v{i}", dt.date(2020 + i, 1, 1), sim.camera, sim.extrinsics)
+        jobs.append(views_uc.accept_views(engine, v.id, visit.views).job.job_id)
+    assert run_job(engine, settings, jobs[0]) == "succeeded"
+
+    def broken(*_: object) -> dict:
+        raise RuntimeError("simulated failure")
+
+    monkeypatch.setitem(jobs_uc.JOB_KINDS, "process_visit", broken)
+    assert run_job(engine, settings, jobs[1]) == "failed"
+    monkeypatch.undo()
+    with engine.connect() as conn:
+        rows = conn.execute(
+            text(
+                "SELECT id, status, procrastinate_job_id FROM jobs WHERE site_id = :s AND kind = 'seafloor_model'"
+            ),
+            {"s": s.id},
+        ).all()
+    assert [(r.status, r.procrastinate_job_id) for r in rows] == [("queued", None)]  # the sweep defers it
+    r = idle.get(f"/v1/sites/{s.id}/seafloor")
+    assert r.status_code == 409 and r.json()["detail"]["job_id"] == rows[0].id
+    assert run_job(engine, settings, rows[0].id) == "succeeded"
+    r = idle.get(f"/v1/sites/{s.id}/seafloor")
+    assert r.status_code == 200 and r.json()["up_to_date"] is True
+    assert r.json()["views"] == sum(len(v.views) for v in sim.visits)
+    from service.pipelines.seafloor import rebuild_after_failed_job
+
+    assert rebuild_after_failed_job(engine, s.id) is None  # the model is current: nothing to queue

@@ -18,12 +18,13 @@ from sqlalchemy import Engine
 from sqlalchemy.exc import DBAPIError
 
 from service.db import jobs as job_store
+from service.db.seafloor import MODEL_JOB_KINDS
 from service.domain.jobs import JobRecord, Progress
 from service.errors import NotFound, ServiceError
 from service.pipelines.linking import process_visit
 from service.pipelines.range_fusion import run_range_fusion
 from service.pipelines.registration import run_registration
-from service.pipelines.seafloor import run_seafloor_job
+from service.pipelines.seafloor import rebuild_after_failed_job, run_seafloor_job
 from service.pipelines.squidle_import import run_squidle_import
 from service.settings import Settings
 
@@ -75,9 +76,22 @@ def run_job(engine: Engine, settings: Settings, job_id: int) -> str:
         reference = uuid.uuid4().hex[:12]
         log.exception("job %s failed (reference %s)", job_id, reference)
         reporter.fail(f"{describe_failure(exc)} (reference {reference})")
+        if record.kind in MODEL_JOB_KINDS and record.kind != "seafloor_model" and record.site_id is not None:
+            _queue_model_rebuild(engine, record.site_id, job_id)
         return "failed"
     reporter.succeed(result)
     return "succeeded"
+
+
+def _queue_model_rebuild(engine: Engine, site_id: int, failed_job: int) -> None:
+    """The site's model rebuild that a failed job would have done (and earlier jobs may have left to it)."""
+    try:
+        queued = rebuild_after_failed_job(engine, site_id)
+    except Exception:  # the failure is already recorded; the rebuild can be requested by hand
+        log.exception("could not queue the seafloor rebuild after job %s failed", failed_job)
+        return
+    if queued is not None:
+        log.info("job %s failed; seafloor model job %s queued for site %s", failed_job, queued, site_id)
 
 
 def describe_failure(exc: Exception) -> str:

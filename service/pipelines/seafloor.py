@@ -113,7 +113,7 @@ def rebuild_or_leave_to_next(conn: Connection, site_id: int) -> dict[str, Any]:
     site's views once per visit (quadratic in the visits). The queued job starts after this one
     commits (jobs of a site run one at a time) and rebuilds from every visit, so meanwhile the
     model reads as not up to date with that job pending (``seafloor_state``). Should that job fail,
-    the model stays behind until a re-send or ``POST /v1/sites/{id}/seafloor`` rebuilds it."""
+    :func:`rebuild_after_failed_job` queues a ``seafloor_model`` job in its place."""
     later = store.next_model_job(conn, site_id)
     if later is not None:
         return {
@@ -122,6 +122,23 @@ def rebuild_or_leave_to_next(conn: Connection, site_id: int) -> dict[str, Any]:
             "reason": f"job {later} of this site is queued and rebuilds the model from every visit",
         }
     return rebuild_seafloor(conn, site_id)
+
+
+def rebuild_after_failed_job(engine: Engine, site_id: int) -> int | None:
+    """After a job that would have rebuilt the site's model failed (its transaction rolled back):
+    a ``seafloor_model`` job when the model is behind the visits and no other job will rebuild
+    it, else None. Earlier jobs may have left their rebuild to the failed one
+    (:func:`rebuild_or_leave_to_next`). The job row is not deferred here: the workers' sweep
+    defers rows whose defer is missing (docs/architecture.md, "How a job runs")."""
+    with engine.begin() as conn:
+        if store.pending_model_job(conn, site_id) is not None:
+            return None
+        info = store.model_info(conn, site_id)
+        current = {k: v for k, v in store.visit_versions(conn, site_id).items() if v > 0}
+        behind = bool(current) if info is None else current != info.visit_versions
+        if not behind:
+            return None
+        return submit_seafloor_job(conn, site_id).job_id
 
 
 def run_seafloor_job(
