@@ -739,6 +739,17 @@ WRONG_UPLOADS = [
         [f"appears on lines {ACFR_ROWS[3]} and {ACFR_ROWS[20]}"],
     ),
     ("csv-duplicate", "auto", _duplicate_csv(), ("image", 4), ["appears on lines 2 and 4"]),
+    # found by the fuzzer: a lone CR in the header line, and a first field over the csv module's limit
+    ("lone-cr-csv", "csv", "\U000947bbE\rK", ("image", 1), ["csv file", "missing required column(s)"]),
+    (
+        "lone-cr-auto",
+        "auto",
+        "\U000947bbE\rK",
+        ("format", 1),
+        ["unrecognised file format", "csv: the header"],
+    ),
+    ("long-field-csv", "csv", '"' + "a" * 200_000, (None, 1), ["line 1", "longer than 131072 characters"]),
+    ("long-field-auto", "auto", "a" * 200_000 + ",b\n", ("format", 1), ["unrecognised file format"]),
 ]
 
 

@@ -142,7 +142,11 @@ def _header(head: list[tuple[int, str]]) -> tuple[int, list[str]] | None:
     number, text = head[0]
     if text.startswith("%") or text.startswith("#"):
         return None
-    row = next(csv.reader(io.StringIO(text), delimiter=_sniff_delimiter(text)), [])
+    delimiter = _sniff_delimiter(text)
+    try:  # newline="": a lone CR ends the record, as in the CSV readers (generic_csv.py)
+        row = next(csv.reader(io.StringIO(text, newline=""), delimiter=delimiter), [])
+    except csv.Error:  # a field over the csv module's limit, say: the names are what the header has
+        row = text.split(delimiter)
     return number, [c.strip().lower() for c in row]
 
 
