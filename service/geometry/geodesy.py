@@ -8,11 +8,27 @@ import numpy as np
 from pyproj import Transformer
 
 
+def aeqd_step(lat0: float, lon0: float) -> str:
+    """The projection of :class:`LocalFrame` as a PROJ step. The origin has 15 significant digits,
+    as PROJ writes it into the pipeline it makes from the CRS definition (the frame's numbers have
+    always been those of that pipeline)."""
+    return f"proj=aeqd lat_0={lat0:.15g} lon_0={lon0:.15g} x_0=0 y_0=0 ellps=WGS84"
+
+
 @lru_cache(maxsize=64)
 def _transformers(lat0: float, lon0: float) -> tuple[Transformer, Transformer]:
-    local = f"+proj=aeqd +lat_0={lat0!r} +lon_0={lon0!r} +datum=WGS84 +units=m +no_defs"
-    fwd = Transformer.from_crs("EPSG:4326", local, always_xy=True)
-    inv = Transformer.from_crs(local, "EPSG:4326", always_xy=True)
+    """The WGS84 ↔ local transformers, as the PROJ pipelines that ``Transformer.from_crs`` chooses
+    for EPSG:4326 ↔ ``+proj=aeqd +datum=WGS84`` (``tests/test_geodesy.py`` checks they agree to
+    the bit). A pyproj transformer makes a copy of itself in every thread that uses it: from a CRS
+    pair that copy looks the CRSs up in PROJ's database again (~15 ms per thread and per site, paid
+    by every job and request thread), from a pipeline it is parsed in ~0.4 ms."""
+    step = aeqd_step(lat0, lon0)
+    fwd = Transformer.from_pipeline(
+        f"+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step +{step.replace(' ', ' +')}"
+    )
+    inv = Transformer.from_pipeline(
+        f"+proj=pipeline +step +inv +{step.replace(' ', ' +')} +step +proj=unitconvert +xy_in=rad +xy_out=deg"
+    )
     return fwd, inv
 
 
