@@ -7,7 +7,7 @@ then the statistics of all 21 pairs. The baseline is the naive PostGIS SQL a use
 for the links alone (ST_Intersection / ST_Union over ST_Intersects), run on the same
 footprints for the same 21 pairs.
 
-    .venv/bin/python bench/bench_dataset.py [--scale 1.0] [--no-baseline]
+    .venv/bin/python bench/bench_dataset.py [--scale 1.0] [--no-baseline] [--upload json|npz] [--workers N]
 """
 
 from __future__ import annotations
@@ -50,6 +50,12 @@ def main() -> None:
         help="separate benthic worker processes (0: the server's in-process worker runs the jobs)",
     )
     ap.add_argument("--no-baseline", action="store_true")
+    ap.add_argument(
+        "--upload",
+        choices=("json", "npz"),
+        default="json",
+        help="the views body: JSON views, or NumPy columns (application/x-npz)",
+    )
     args = ap.parse_args()
     t = time.perf_counter()
     sites = paper_scale(seed=0, views_scale=args.scale)
@@ -75,7 +81,7 @@ def main() -> None:
             visit_ids[sim.name] = []
             for visit in sim.visits:
                 v = api.ensure_visit(site["id"], visit.name, visit.date, sim.camera, sim.extrinsics)
-                jobs.append(api.post_views(v["id"], visit.views)["job_id"])
+                jobs.append(api.post_views(v["id"], visit.views, npz=args.upload == "npz")["job_id"])
                 visit_ids[sim.name].append((v["id"], visit.name, visit.date))
         times["POST views (all visits)"] = time.perf_counter() - t0
         results = [api.wait_job(j, poll_s=0.05) for j in jobs]
@@ -103,7 +109,9 @@ def main() -> None:
     print(
         f"  link storage: {size / 1e6:.1f} MB for {stored} links, {size / max(stored, 1):.1f} B a stored link"
     )
-    rows = [Row("benthic-vpr: views → footprints, links, stats", total, "through the API")]
+    rows = [
+        Row("benthic-vpr: views → footprints, links, stats", total, f"through the API ({args.upload} views)")
+    ]
     if not args.no_baseline:
         eng = engine(url)
         with eng.begin() as conn:

@@ -12,6 +12,10 @@ BENCHES = [
     ("linking a paper-size pair vs naive PostGIS and Shapely", ["bench_linking.py"]),
     ("a paper-size pair end to end through a fresh server vs naive PostGIS", ["bench_end_to_end.py"]),
     ("whole simulated dataset through the API", ["bench_dataset.py"]),
+    (
+        "whole simulated dataset, views as NumPy columns",
+        ["bench_dataset.py", "--upload", "npz", "--no-baseline"],
+    ),
     ("ingest of 20,000 ACFR rows", ["bench_ingest.py"]),
     ("recall vs bare FAISS (8,448-D)", ["bench_recall.py"]),
     ("serving: links and 32 concurrent clients", ["bench_serving.py"]),

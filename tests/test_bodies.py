@@ -310,9 +310,11 @@ def test_openapi_declares_the_constraints(client: httpx.Client) -> None:
     }
     fmt = views["format"]["anyOf"][0]
     assert set(fmt["enum"]) == {
-        *("json", "auto", "acfr-stereo-pose", "imos-csv", "csv"),
+        *("json", "npz", "auto", "acfr-stereo-pose", "imos-csv", "csv"),
         *("acfr", "stereo-pose", "imos", "views-csv"),  # aliases
     }
+    body = doc["paths"]["/v1/visits/{visit_id}/views"]["post"]["requestBody"]["content"]
+    assert body["application/x-npz"]["schema"]["format"] == "binary"
 
 
 # -- validation messages ----------------------------------------------------------------------

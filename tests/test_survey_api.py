@@ -430,7 +430,7 @@ def test_wrong_uploads_table(client: httpx.Client, capsys: pytest.CaptureFixture
 
 def test_openapi_declares_the_file_bodies_and_export_formats(client: httpx.Client) -> None:
     spec = client.get("/openapi.json").json()["paths"]["/v1/visits/{visit_id}/views"]
-    assert {"application/json", "multipart/form-data", "text/plain", "text/csv"} == set(
+    assert {"application/json", "application/x-npz", "multipart/form-data", "text/plain", "text/csv"} == set(
         spec["post"]["requestBody"]["content"]
     )
     fmt = next(p for p in spec["post"]["parameters"] if p["name"] == "format")

@@ -77,6 +77,26 @@ def views_payload(views: ViewTable) -> list[dict[str, Any]]:
     return out
 
 
+def views_npz(views: ViewTable) -> bytes:
+    """A ViewTable as the ``.npz`` body of ``POST /v1/visits/{id}/views`` (``application/x-npz``):
+    one array per field, NaN where a view has no altitude, timestamp or corner ranges."""
+    arrays: dict[str, np.ndarray] = {"image": np.array(views.image, dtype=str)}
+    for name in ("lat", "lon", "depth", "roll", "pitch", "heading"):
+        arrays[name] = np.asarray(getattr(views, name), dtype=np.float64)
+    for name in ("altitude", "timestamp"):  # as the JSON body leaves a non-finite one out
+        value = getattr(views, name)
+        if value is not None:
+            value = np.asarray(value, dtype=np.float64)
+            arrays[name] = np.where(np.isfinite(value), value, np.nan)
+    if views.corner_ranges is not None:
+        ranges = np.array(views.corner_ranges, dtype=np.float64)
+        ranges[~np.isfinite(ranges).all(axis=1)] = np.nan  # as the JSON body leaves such rows out
+        arrays["corner_ranges"] = ranges
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)  # type: ignore[arg-type]
+    return buf.getvalue()
+
+
 def auth_headers(api_key: str | None) -> dict[str, str]:
     """The header that sends an API key (none without a key: anonymous reads)."""
     return {"Authorization": f"Bearer {api_key}"} if api_key else {}
@@ -146,7 +166,16 @@ class BenthicClient:
             return next(v for v in self.get(f"/v1/sites/{site_id}/visits") if v["name"] == name)
         return self._json(r)
 
-    def post_views(self, visit_id: int, views: ViewTable) -> dict[str, Any]:
+    def post_views(self, visit_id: int, views: ViewTable, *, npz: bool = False) -> dict[str, Any]:
+        """Add views: as JSON, or with ``npz`` as NumPy columns (no numbers written as text)."""
+        if npz:
+            return self._json(
+                self.http.post(
+                    f"/v1/visits/{visit_id}/views",
+                    content=views_npz(views),
+                    headers={"Content-Type": "application/x-npz"},
+                )
+            )
         return self._json(
             self.http.post(f"/v1/visits/{visit_id}/views", json={"views": views_payload(views)})
         )

@@ -18,6 +18,8 @@ from service.api.render import file_response, footprints_geojson, geojson_respon
 from service.api.schemas import JobAccepted
 from service.api.security import PrincipalDep
 from service.api.views_body import parse_views_body
+from service.api.views_npz import MEDIA_TYPE as NPZ_MEDIA_TYPE
+from service.api.views_npz import parse_views_npz
 from service.db.views import READ_BACK
 from service.errors import InvalidInput
 from service.ingest.detect import FORMAT_LABELS
@@ -30,8 +32,8 @@ from service.settings import Settings
 router = APIRouter(prefix="/v1", tags=["visits"])
 
 FILE_BODY_TYPES = ("text/plain", "text/csv")  # a raw survey file: read by detection, never as JSON
-VIEWS_BODY_TYPES = ("application/json", "multipart/form-data", *FILE_BODY_TYPES)
-BodyFormat = Literal[("json", *ACCEPTED_FORMATS)]  # type: ignore[valid-type]
+VIEWS_BODY_TYPES = ("application/json", NPZ_MEDIA_TYPE, "multipart/form-data", *FILE_BODY_TYPES)
+BodyFormat = Literal[("json", "npz", *ACCEPTED_FORMATS)]  # type: ignore[valid-type]
 _FILE_FORMATS = ", ".join(SUPPORTED_FORMATS)
 _FILE_DESCRIPTION = (
     f"a survey file: {_FILE_FORMATS}, read as ?format= says (default auto: detected from its header)"
@@ -41,6 +43,16 @@ _VIEWS_BODY = {
         "required": True,
         "content": {
             "application/json": {"schema": {"$ref": "#/components/schemas/ViewsIn"}},
+            NPZ_MEDIA_TYPE: {
+                "schema": {
+                    "type": "string",
+                    "format": "binary",
+                    "description": "the views as a NumPy .npz of columns (numpy.savez): image (str), lat, "
+                    "lon, depth, and optionally roll, pitch, heading, altitude and timestamp (NaN: none), "
+                    "corner_ranges (n × 4, NaN rows: none), key, url, thumbnail_url, external_id (str, '': none); "
+                    "the rules of a JSON view apply",
+                }
+            },
             "multipart/form-data": {
                 "schema": {
                     "type": "object",
@@ -91,13 +103,14 @@ async def post_views(
     format: Annotated[
         BodyFormat | None,
         Query(
-            description="json for a JSON body (its default); for a survey file (multipart field file, or "
+            description="json for a JSON body (its default); npz for a .npz body (its default); for a survey file (multipart field file, or "
             f"the raw body as text/plain or text/csv) one of {_FILE_FORMATS}, an alias (acfr, imos, "
             "stereo-pose, views-csv) or auto (the default: the format is detected from the file's header)"
         ),
     ] = None,
 ) -> JobAccepted:
-    """Add or update views: JSON, or a survey file (multipart field ``file``, or the raw body with
+    """Add or update views: JSON, NumPy columns (a ``.npz`` body, ``Content-Type:
+    application/x-npz``), or a survey file (multipart field ``file``, or the raw body with
     ``Content-Type: text/plain`` or ``text/csv``); 202 with the job.
 
     A survey file's format is detected unless ``?format=`` names it; a file that cannot be told
@@ -109,7 +122,18 @@ async def post_views(
     survey: views_uc.SurveyFile | None = None
     detected: str | None = None
     await run_in_threadpool(uc.get_visit, engine, visit_id)
-    if media == "application/json":
+    if media == NPZ_MEDIA_TYPE:
+        if format not in (None, "npz"):
+            raise InvalidInput(
+                f"a {NPZ_MEDIA_TYPE} body is views as NumPy columns: ?format= may only be npz", field="format"
+            )
+        set_body_limit(request, settings.max_file_bytes, ".npz views body", "BENTHIC_MAX_FILE_BYTES")
+        body = await spool_body(request)
+        try:
+            table = await run_in_threadpool(parse_views_npz, body, settings.max_file_bytes)
+        finally:
+            body.close()
+    elif media == "application/json":
         if format not in (None, "json", AUTO):
             raise InvalidInput(
                 "?format= names a survey file format: send the file as multipart field 'file' or as "
@@ -123,10 +147,11 @@ async def post_views(
         finally:
             body.close()
     else:
-        if format == "json":
+        if format in ("json", "npz"):
             raise InvalidInput(
-                f"JSON views need Content-Type: application/json; a {media} body is a survey file "
-                f"({_FILE_FORMATS} or auto)",
+                f"{format} views need Content-Type: "
+                f"{'application/json' if format == 'json' else NPZ_MEDIA_TYPE}; a {media} body is a "
+                f"survey file ({_FILE_FORMATS} or auto)",
                 field="format",
             )
         text = await _survey_file_body(request, media, settings)
@@ -150,7 +175,7 @@ async def post_views(
         updated=u.updated,
         unchanged=u.unchanged,
         warnings=outcome.warnings,
-        format="json" if survey is None else survey.format,
+        format=("npz" if media == NPZ_MEDIA_TYPE else "json") if survey is None else survey.format,
         detected=detected,
     )
 
