@@ -103,3 +103,54 @@ def test_copy_fixed_width_round_trip(db_url: str) -> None:
         rows = conn.execute(text("SELECT a, b, c FROM t ORDER BY b")).all()
     eng.dispose()
     assert n == 3 and rows == [(7, -3, 1e300), (7, 1, 0.5), (7, 2**40, -1e-300)]
+
+
+def test_load_views_round_trips_every_column_and_its_missing_values(db_url: str) -> None:
+    """What upsert_views stores comes back exactly: NaN for NULL numbers and for unknown corners,
+    NaN rows where only some views have a rig rotation or given footprint, None where none has."""
+    rng = np.random.default_rng(11)
+    t = table("rt_", 7, rng)
+    t.timestamp = np.array([1.3e9, np.nan, 1.3e9 + 2, 1.3e9 + 3, np.nan, 5.0, -0.0])
+    t.altitude[[1, 4]] = np.nan
+    t.corner_ranges = rng.uniform(1.5, 3.0, (7, 4))
+    t.corner_ranges[2] = np.nan  # none known: NULL
+    t.corner_ranges[5, 1] = np.nan  # one corner unknown: a NULL element
+    t.rotation_local_camera = np.full((7, 3, 3), np.nan)
+    t.rotation_local_camera[3] = np.eye(3)[[1, 0, 2]]
+    t.footprint_lonlat = np.full((7, 4, 2), np.nan)
+    t.footprint_lonlat[6] = rng.uniform(-1, 1, (4, 2)) * 1e-5 + [148.34, -41.25]
+    eng = create_engine(db_url)
+    with eng.begin() as conn:
+        sid = conn.execute(text("INSERT INTO sites (name) VALUES ('roundtrip') RETURNING id")).scalar_one()
+        frame = ensure_site_frame(conn, sid, -41.25, 148.34)
+        vids = [
+            conn.execute(
+                text(
+                    "INSERT INTO visits (site_id, name, date, camera_width, camera_height, fx, fy, cx, cy, r_vc, t_vc) "
+                    "VALUES (:s, :n, '2010-01-01', 1360, 1024, 1674, 1674, 680, 512, :r, '{0,0,0}') RETURNING id"
+                ),
+                {"s": sid, "n": name, "r": Extrinsics().rotation.ravel().tolist()},
+            ).scalar_one()
+            for name in ("full", "plain", "empty")
+        ]
+        upsert_views(conn, sid, vids[0], t, frame)
+        plain = table("pl_", 3, rng)
+        upsert_views(conn, sid, vids[1], plain, frame)
+        got = load_views(conn, sid, vids[0])
+        got_plain = load_views(conn, sid, vids[1])
+        empty = load_views(conn, sid, vids[2])
+    eng.dispose()
+    g = got.table
+    assert g.image == t.image and np.all(np.diff(got.ids) > 0)
+    for name in ("lat", "lon", "depth", "roll", "pitch", "heading", "altitude", "timestamp"):
+        assert np.array_equal(getattr(g, name), getattr(t, name), equal_nan=True), name
+    assert np.signbit(g.timestamp[6])  # -0.0 stays -0.0
+    assert np.array_equal(g.corner_ranges, t.corner_ranges, equal_nan=True)
+    assert np.array_equal(g.rotation_local_camera, t.rotation_local_camera, equal_nan=True)
+    assert np.array_equal(g.footprint_lonlat, t.footprint_lonlat, equal_nan=True)
+    north, east = frame.to_local(t.lat, t.lon)
+    assert np.array_equal(got.north, north) and np.array_equal(got.east, east)
+    p = got_plain.table
+    assert p.rotation_local_camera is None and p.footprint_lonlat is None
+    assert p.corner_ranges.shape == (3, 4) and np.isnan(p.corner_ranges).all()
+    assert len(empty.ids) == 0 and empty.table.image == [] and empty.table.lat.shape == (0,)
