@@ -13,8 +13,12 @@ BENCHES = [
     ("a paper-size pair end to end through a fresh server vs naive PostGIS", ["bench_end_to_end.py"]),
     ("whole simulated dataset through the API", ["bench_dataset.py"]),
     (
-        "whole simulated dataset, views as NumPy columns",
-        ["bench_dataset.py", "--upload", "npz", "--no-baseline"],
+        "whole simulated dataset, views as NumPy columns, two worker processes (issue 14 target 3)",
+        ["bench_dataset.py", "--upload", "npz", "--workers", "2", "--no-baseline"],
+    ),
+    (
+        "twice the paper's view density, views as NumPy columns, two worker processes (issue 14 target 3)",
+        ["bench_dataset.py", "--upload", "npz", "--workers", "2", "--no-baseline", "--scale", "2"],
     ),
     ("ingest of 20,000 ACFR rows", ["bench_ingest.py"]),
     ("recall vs bare FAISS (8,448-D)", ["bench_recall.py"]),
