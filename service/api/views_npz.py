@@ -2,7 +2,7 @@
 
 The JSON body spends most of its cost on numbers as text: about 1 s of client and server CPU for
 the 47,022 views of the paper-scale dataset, of which the binary columns need ~0.1 s
-(docs/architecture.md, "Views uploads"). A ``.npz`` archive (``numpy.savez``, compressed or not)
+(docs/architecture.md, "Views uploads as NumPy columns"). A ``.npz`` archive (``numpy.savez``, compressed or not)
 holds one array per field, one row per view:
 
 - ``image``: a 1-D array of str (required);
