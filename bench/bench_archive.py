@@ -10,9 +10,12 @@ Reported:
 - database bytes per view (views + footprints + coverage) and per stored link (links, indexes
   included: ``pg_total_relation_size``), and the whole database per view;
 - p50/p99 of four requests on site 1 (links of its pair at IoU > 0.07, its recall, its footprints
-  in a 10 m bbox, OGC footprint items in that bbox), measured with site 1 alone in the database and
-  again with all sites in it. Their ratio is the growth with the number of sites (target: within
-  20 %), and the same requests on the last site show a site ingested late is served as fast.
+  in a 10 m bbox, OGC footprint items in that bbox) from two servers side by side: one on a
+  database that holds site 1 alone, one on the archive database with all sites. Their ratio is the
+  growth with the number of sites (target: within 20 %); the same requests on the last site show a
+  site ingested late is served as fast. Both databases are at rest (VACUUM ANALYZE, autovacuum
+  idle), and the servers take turns request by request, so the machine's drift over the minutes of
+  the ingest does not enter the ratio.
 
     .venv/bin/python bench/bench_archive.py [--sites 50] [--views-per-visit 10000] [--workers 2]
 """
@@ -102,22 +105,60 @@ def requests_of(h: SiteHandles) -> dict[str, tuple[str, dict[str, str]]]:
     }
 
 
-def latencies(http: httpx.Client, h: SiteHandles, repeat: int) -> dict[str, tuple[float, float, float, int]]:
-    """(first, p50, p99 seconds, bytes) of each request."""
-    out = {}
-    for name, (path, params) in requests_of(h).items():
-        times = []
-        size = 0
-        for _ in range(repeat + 1):
-            t0 = time.perf_counter()
-            r = http.get(path, params=params)
-            times.append(time.perf_counter() - t0)
-            if r.status_code != 200:
-                raise RuntimeError(f"{name}: {r.status_code} {r.text[:200]}")
-            size = len(r.content)
-        warm = np.array(times[1:])
-        out[name] = (times[0], float(np.percentile(warm, 50)), float(np.percentile(warm, 99)), size)
+def latencies(
+    targets: list[tuple[httpx.Client, SiteHandles]], repeat: int
+) -> list[dict[str, tuple[float, float, float, int]]]:
+    """(first, p50, p99 seconds, bytes) of each request, for each (server, site) target.
+
+    The targets are measured side by side: in each round every request goes to every target, in
+    an order that rotates from round to round, so the machine's drift over minutes (10–40 % here)
+    and any stall land on all of them alike."""
+    reqs = [requests_of(h) for _, h in targets]
+    times: list[dict[str, list[float]]] = [{name: [] for name in r} for r in reqs]
+    sizes: list[dict[str, int]] = [{} for _ in targets]
+    for rnd in range(repeat + 1):
+        for name in reqs[0]:
+            for k in range(len(targets)):
+                t = (k + rnd) % len(targets)
+                path, params = reqs[t][name]
+                t0 = time.perf_counter()
+                r = targets[t][0].get(path, params=params)
+                times[t][name].append(time.perf_counter() - t0)
+                if r.status_code != 200:
+                    raise RuntimeError(f"{name}: {r.status_code} {r.text[:200]}")
+                sizes[t][name] = len(r.content)
+    out = []
+    for t in range(len(targets)):
+        res = {}
+        for name, series in times[t].items():
+            warm = np.array(series[1:])
+            res[name] = (
+                series[0],
+                float(np.percentile(warm, 50)),
+                float(np.percentile(warm, 99)),
+                sizes[t][name],
+            )
+        out.append(res)
     return out
+
+
+def settle(url: str) -> float:
+    """VACUUM ANALYZE, then wait for autovacuum to be idle: both latency measurements are taken on
+    a database at rest, with fresh statistics, rather than one of them beside autovacuum's work on
+    the rows just written. Returns the seconds it took."""
+    t0 = time.perf_counter()
+    eng = engine(url)
+    with eng.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
+        conn.execute(text("VACUUM (ANALYZE)"))
+        for _ in range(600):
+            busy = conn.execute(
+                text("SELECT count(*) FROM pg_stat_activity WHERE backend_type = 'autovacuum worker'")
+            ).scalar_one()
+            if not busy:
+                break
+            time.sleep(0.5)
+    eng.dispose()
+    return time.perf_counter() - t0
 
 
 def wait_all(api: BenthicClient, jobs: list[int]) -> None:
@@ -179,7 +220,8 @@ def main() -> None:
         f"{args.sites} sites × 2 visits × {args.views_per_visit:,} views = {total:,} views; {args.workers} workers"
     )
     url = fresh_database("benthic_bench_archive")
-    with tempfile.TemporaryDirectory() as data:
+    url_one = fresh_database("benthic_bench_archive_one")  # site 1 alone, served beside the archive
+    with tempfile.TemporaryDirectory() as data, tempfile.TemporaryDirectory() as data_one:
         log_dir = Path(data) / "logs"
         log_dir.mkdir()
         workers = [start_worker(url, data, log_dir / f"worker-{k}.log") for k in range(args.workers)]
@@ -187,14 +229,20 @@ def main() -> None:
             with (
                 api_server(url, data, "--no-worker", log_path=str(log_dir / "server.log")) as (base, key),
                 BenthicClient(base, key, timeout=3600) as api,
+                api_server(url_one, data_one, log_path=str(log_dir / "server-one.log")) as (
+                    base_one,
+                    key_one,
+                ),
+                BenthicClient(base_one, key_one, timeout=3600) as api_one,
             ):
                 first_sim = simulate(0, args.views_per_visit)
+                alone, jobs = post_site(api_one, first_sim)  # the same site, alone in its database
+                wait_all(api_one, jobs)
+                put_descriptors(api_one, first_sim, alone)
                 first, jobs = post_site(api, first_sim)
                 wait_all(api, jobs)
                 put_descriptors(api, first_sim, first)
                 del first_sim
-                one_site = latencies(api.http, first, args.repeat)
-                print("site 1 alone:", {k: f"{v[1] * 1e3:.1f} ms" for k, v in one_site.items()})
 
                 sim_s = 0.0
                 post_s = 0.0
@@ -229,8 +277,11 @@ def main() -> None:
                         text("SELECT coalesce(sum(n), 0) FROM link_blocks WHERE site_id <> :s"),
                         {"s": first.site_id},
                     ).scalar_one()
-                many = latencies(api.http, first, args.repeat)
-                last_lat = latencies(api.http, last, args.repeat)
+                rest = settle(url) + settle(url_one)
+                print(f"both databases at rest (VACUUM ANALYZE, autovacuum idle) in {rest:.1f} s")
+                one_site, many, last_lat = latencies(
+                    [(api_one.http, alone), (api.http, first), (api.http, last)], args.repeat
+                )
         finally:
             stop_processes(workers)
 
@@ -248,7 +299,7 @@ def main() -> None:
         f"{sizes['db_bytes'] / 1e9:.2f} GB in all ({sizes['db_bytes'] / sizes['views']:.0f} B per view)"
     )
     print_latencies(
-        f"Requests on site 1 with 1 site, and with all {args.sites} sites (and on the last site)",
+        f"Requests on site 1 from a server of a 1-site database and, side by side, of the {args.sites}-site archive (and on its last site)",
         one_site,
         many,
         last_lat,
