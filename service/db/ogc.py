@@ -13,9 +13,11 @@ serves items, single features and tiles, so a filter means the same everywhere:
   every query on a growing table (views, footprints, links) names its ``site_id`` partition
   whenever the request narrows to a site, a visit or an image.
 
-``numberMatched`` costs nothing on a last page (offset + rows returned). Otherwise the planner's
-row estimate decides: up to ``exact_count_limit`` rows are counted, above it the estimate is
-returned (as tipg can), so a count never scans a million footprints.
+``numberMatched`` comes from the planner's row estimate first: up to ``exact_count_limit`` rows
+are counted exactly, by the page's own scan (``count(*) OVER ()``) where the selection reads the
+driving table alone, by a second query otherwise. Above it the estimate is returned (as tipg
+can), so a count never scans a million footprints; a last page still costs nothing to count
+(offset + rows returned).
 """
 
 from __future__ import annotations
@@ -427,24 +429,47 @@ def _main_only(src: Source, w: _Where) -> bool:
     return set(re.findall(r"\b([a-z_]\w*)\.", w.sql)) <= {alias}
 
 
-def _page_sql(src: Source, w: _Where) -> str:
+def _page_sql(src: Source, w: _Where, counted: bool = False) -> str:
     """The items query. When the selection reads only the driving table, the page's keys are found
     there first (an index scan that skips ``offset`` rows without joining or rendering them) and
-    only the page's rows are joined and rendered as GeoJSON."""
+    only the page's rows are joined and rendered as GeoJSON.
+
+    ``counted`` (only for such a selection, see :func:`_counts_with_page`) adds a second column,
+    the number of matching rows (``count(*) OVER ()``), from the same scan as the page. The
+    matching keys are then selected behind an ``OFFSET 0`` fence, in no order, so the planner
+    takes its cheapest way to all of them (a bitmap of the GiST index for a bbox) instead of
+    walking the primary key in page order: every matching row is read for the count anyway."""
     if not _main_only(src, w) or src.main == src.from_sql:
         return (
             f"SELECT {_feature_json_sql(src)} FROM {src.from_sql} WHERE {w.sql} "
             f"ORDER BY {src.order} LIMIT :limit OFFSET :offset"
         )
     keys = [k.strip() for k in src.order.split(",")]
-    inner = ", ".join(f"{k} AS k{i}" for i, k in enumerate(keys))
-    on = " AND ".join(f"{k} = page.k{i}" for i, k in enumerate(keys))
+    names = [f"k{i}" for i in range(len(keys))]
+    inner = ", ".join(f"{k} AS {n}" for k, n in zip(keys, names, strict=True))
+    on = " AND ".join(f"{k} = page.{n}" for k, n in zip(keys, names, strict=True))
+    if counted:
+        selected = (
+            f"SELECT {', '.join(names)}, count(*) OVER () AS matched "
+            f"FROM (SELECT {inner} FROM {src.main} WHERE {w.sql} OFFSET 0) hits "
+            f"ORDER BY {', '.join(names)} LIMIT :limit OFFSET :offset"
+        )
+    else:
+        selected = (
+            f"SELECT {inner} FROM {src.main} WHERE {w.sql} ORDER BY {src.order} LIMIT :limit OFFSET :offset"
+        )
     return (  # LEFT JOIN: a row whose lookups fail still counts for the page (its feature is NULL)
-        f"SELECT CASE WHEN {keys[-1]} IS NULL THEN NULL ELSE {_feature_json_sql(src)} END "
-        f"FROM (SELECT {inner} FROM {src.main} WHERE {w.sql} ORDER BY {src.order} "
-        f"LIMIT :limit OFFSET :offset) page LEFT JOIN ({src.from_sql}) ON {on} "
-        f"ORDER BY {', '.join(f'page.k{i}' for i in range(len(keys)))}"
+        f"SELECT CASE WHEN {keys[-1]} IS NULL THEN NULL ELSE {_feature_json_sql(src)} END"
+        f"{', page.matched' if counted else ''} "
+        f"FROM ({selected}) page LEFT JOIN ({src.from_sql}) ON {on} "
+        f"ORDER BY {', '.join(f'page.{n}' for n in names)}"
     )
+
+
+def _counts_with_page(src: Source, w: _Where) -> bool:
+    """Whether the items query can carry the exact count: a selection on the driving table alone,
+    of a collection not counted from link blocks."""
+    return not src.block_columns and _main_only(src, w) and src.main != src.from_sql
 
 
 def _feature_json_sql(src: Source) -> str:
@@ -464,20 +489,43 @@ def feature_page(
     offset: int,
     exact_count_limit: int = DEFAULT_EXACT_COUNT_LIMIT,
 ) -> FeaturePage:
-    """One page of features in the collection's stable order, with numberMatched (see the module)."""
+    """One page of features in the collection's stable order, with numberMatched (see the module).
+
+    Where the planner expects at most ``exact_count_limit`` matches of a selection on the driving
+    table (see :func:`_counts_with_page`), the page and its exact count come from one scan
+    (``count(*) OVER ()``). A second scan for the count cost as much as the page again, and without
+    it the page's plan no longer depends on whether the planner guessed that a bbox holds many
+    features: a 10 m box of a site is as fast with 50 sites in the tables as with one
+    (bench/bench_archive.py)."""
     src = _source(collection, flt.bbox is not None)
     w = _where(conn, collection, flt)
     if w is None:
         return FeaturePage([], 0, False, False)
-    rows = conn.execute(text(_page_sql(src, w)), {**w.params, "limit": limit + 1, "offset": offset}).scalars()
-    raw = list(rows)
+    params = {**w.params, "limit": limit + 1, "offset": offset}
+    counted = _counts_with_page(src, w) and _planner_rows(conn, src, w) <= exact_count_limit
+    rows = conn.execute(text(_page_sql(src, w, counted)), params).all()
+    raw = [r[0] for r in rows]
     has_more = len(raw) > limit
     features = [f for f in raw[:limit] if f is not None]
+    if counted and rows:
+        return FeaturePage(features, int(rows[0][1]), False, has_more)
     if not has_more and (features or offset == 0):
         return FeaturePage(features, offset + len(features), False, False)
     matched, estimated = count_matched(conn, collection, flt, exact_count_limit, where=w)
     floor = offset + len(features) + (1 if has_more else 0)
     return FeaturePage(features, max(matched, floor) if estimated else matched, estimated, has_more)
+
+
+def _selection_body(src: Source, w: _Where) -> str:
+    """FROM and WHERE of the rows a selection counts (the driving table alone when it suffices)."""
+    return f"FROM {src.main if _main_only(src, w) else src.from_sql} WHERE {w.sql}"
+
+
+def _planner_rows(conn: Connection, src: Source, w: _Where) -> int:
+    """The planner's estimate of the selection's rows, scaled by the source's ``estimate_scale``."""
+    plan = conn.execute(text(f"EXPLAIN (FORMAT JSON) SELECT 1 {_selection_body(src, w)}"), w.params).scalar()
+    plan = json.loads(plan) if isinstance(plan, str) else plan
+    return int(plan[0]["Plan"]["Plan Rows"] * src.estimate_scale)
 
 
 _COLUMN = re.compile(r"\b[a-z_]\w*\.\w+")  # alias.column references of a clause
@@ -495,7 +543,7 @@ def count_matched(
     w = where or _where(conn, collection, flt)
     if w is None:
         return 0, False
-    body = f"FROM {src.main if _main_only(src, w) else src.from_sql} WHERE {w.sql}"
+    body = _selection_body(src, w)
     bound: int | None = None
     if src.block_columns:
         # The blocks selected by the block-level clauses hold at most sum(n) features; with no
@@ -509,9 +557,7 @@ def count_matched(
     # links: counting unrolls at most ``bound`` links, cheap up to ten times the feature limit,
     # while the planner's guess for a filtered unnest is poor
     if bound is None or bound > LINKS_COUNT_FACTOR * exact_count_limit:
-        plan = conn.execute(text(f"EXPLAIN (FORMAT JSON) SELECT 1 {body}"), w.params).scalar()
-        plan = json.loads(plan) if isinstance(plan, str) else plan
-        estimate = int(plan[0]["Plan"]["Plan Rows"] * src.estimate_scale)
+        estimate = _planner_rows(conn, src, w)
         if bound is not None:
             estimate = min(estimate, bound)
         if estimate > exact_count_limit:
