@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime as dt
 from collections.abc import Iterator
+from typing import Any
 
 import httpx
 import pytest
@@ -92,17 +93,23 @@ def test_the_migration_queues_a_model_job_for_sites_that_hold_views(
     assert idle.get(f"/v1/sites/{site['id']}/seafloor").status_code == 200
 
 
+def queue_visits(engine: Any, name: str, sim: Any) -> tuple[Any, list[int]]:
+    """A new site with one visit per simulated visit, each one's views accepted: (site, job ids)."""
+    s = sites_uc.create_site(engine, name, None)
+    jobs = []
+    for i, visit in enumerate(sim.visits):
+        v = sites_uc.create_visit(engine, s.id, f"v{i}", dt.date(2020 + i, 1, 1), sim.camera, sim.extrinsics)
+        jobs.append(views_uc.accept_views(engine, v.id, visit.views).job.job_id)
+    return s, jobs
+
+
 def test_queued_visits_rebuild_the_model_once_in_the_last_job(idle: httpx.Client) -> None:
     """Three visits' linking jobs queued back to back: the first two leave the model to the next
     queued job (it reads as not up to date, pending that job), the last builds it from every view."""
     app = idle.app  # type: ignore[attr-defined]
     engine, settings = app.state.engine, app.state.settings
     sim = simulate_site("coral", seed=6, n_visits=3, views_per_visit=40, lat0=-21.0, lon0=151.0)
-    s = sites_uc.create_site(engine, "queued-visits", None)
-    jobs = []
-    for i, visit in enumerate(sim.visits):
-        v = sites_uc.create_visit(engine, s.id, f"v{i}", dt.date(2020 + i, 1, 1), sim.camera, sim.extrinsics)
-        jobs.append(views_uc.accept_views(engine, v.id, visit.views).job.job_id)
+    s, jobs = queue_visits(engine, "queued-visits", sim)
     assert run_job(engine, settings, jobs[0]) == "succeeded"
     first = idle.get(f"/v1/jobs/{jobs[0]}").json()["result"]["seafloor"]
     assert first["built"] is False and first["rebuilt_by_job"] == jobs[1]
@@ -141,11 +148,7 @@ def test_a_failed_job_that_others_left_the_rebuild_to_queues_a_model_job(
     app = idle.app  # type: ignore[attr-defined]
     engine, settings = app.state.engine, app.state.settings
     sim = simulate_site("coral", seed=7, n_visits=2, views_per_visit=40, lat0=-22.0, lon0=152.0)
-    s = sites_uc.create_site(engine, "failed-next", None)
-    jobs = []
-    for i, visit in enumerate(sim.visits):
-        v = sites_uc.create_visit(engine, s.id, f"v{i}", dt.date(2020 + i, 1, 1), sim.camera, sim.extrinsics)
-        jobs.append(views_uc.accept_views(engine, v.id, visit.views).job.job_id)
+    s, jobs = queue_visits(engine, "failed-next", sim)
     assert run_job(engine, settings, jobs[0]) == "succeeded"
 
     def broken(*_: object) -> dict:

@@ -502,7 +502,8 @@ def feature_page(
     if w is None:
         return FeaturePage([], 0, False, False)
     params = {**w.params, "limit": limit + 1, "offset": offset}
-    counted = _counts_with_page(src, w) and _planner_rows(conn, src, w) <= exact_count_limit
+    guess = _planner_rows(conn, src, w) if _counts_with_page(src, w) else None
+    counted = guess is not None and guess <= exact_count_limit
     rows = conn.execute(text(_page_sql(src, w, counted)), params).all()
     raw = [r[0] for r in rows]
     has_more = len(raw) > limit
@@ -511,7 +512,7 @@ def feature_page(
         return FeaturePage(features, int(rows[0][1]), False, has_more)
     if not has_more and (features or offset == 0):
         return FeaturePage(features, offset + len(features), False, False)
-    matched, estimated = count_matched(conn, collection, flt, exact_count_limit, where=w)
+    matched, estimated = count_matched(conn, collection, flt, exact_count_limit, where=w, planner_rows=guess)
     floor = offset + len(features) + (1 if has_more else 0)
     return FeaturePage(features, max(matched, floor) if estimated else matched, estimated, has_more)
 
@@ -537,8 +538,10 @@ def count_matched(
     flt: FeatureFilter,
     exact_count_limit: int = DEFAULT_EXACT_COUNT_LIMIT,
     where: _Where | None = None,
+    planner_rows: int | None = None,
 ) -> tuple[int, bool]:
-    """(number of matching features, whether it is the planner's estimate)."""
+    """(number of matching features, whether it is the planner's estimate). ``planner_rows``: the
+    selection's estimate when the caller has it already (:func:`_planner_rows`)."""
     src = _source(collection, flt.bbox is not None)
     w = where or _where(conn, collection, flt)
     if w is None:
@@ -557,7 +560,7 @@ def count_matched(
     # links: counting unrolls at most ``bound`` links, cheap up to ten times the feature limit,
     # while the planner's guess for a filtered unnest is poor
     if bound is None or bound > LINKS_COUNT_FACTOR * exact_count_limit:
-        estimate = _planner_rows(conn, src, w)
+        estimate = _planner_rows(conn, src, w) if planner_rows is None else planner_rows
         if bound is not None:
             estimate = min(estimate, bound)
         if estimate > exact_count_limit:

@@ -124,6 +124,11 @@ def rebuild_or_leave_to_next(conn: Connection, site_id: int) -> dict[str, Any]:
     return rebuild_seafloor(conn, site_id)
 
 
+def _viewed_versions(conn: Connection, site_id: int) -> dict[str, int]:
+    """The view versions of the site's visits that hold views, as a model records them."""
+    return {k: v for k, v in store.visit_versions(conn, site_id).items() if v > 0}
+
+
 def rebuild_after_failed_job(engine: Engine, site_id: int) -> int | None:
     """After a job that would have rebuilt the site's model failed (its transaction rolled back):
     a ``seafloor_model`` job when the model is behind the visits and no other job will rebuild
@@ -134,7 +139,7 @@ def rebuild_after_failed_job(engine: Engine, site_id: int) -> int | None:
         if store.pending_model_job(conn, site_id) is not None:
             return None
         info = store.model_info(conn, site_id)
-        current = {k: v for k, v in store.visit_versions(conn, site_id).items() if v > 0}
+        current = _viewed_versions(conn, site_id)
         behind = bool(current) if info is None else current != info.visit_versions
         if not behind:
             return None
@@ -232,7 +237,7 @@ def seafloor_state(engine: Engine, site_id: int) -> SeafloorState:
         if info is None:
             raise _missing(conn, site_id)
         pending = store.pending_model_job(conn, site_id)
-        current = {k: v for k, v in store.visit_versions(conn, site_id).items() if v > 0}
+        current = _viewed_versions(conn, site_id)
     return SeafloorState(info, pending is None and current == info.visit_versions, pending)
 
 
