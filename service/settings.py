@@ -52,7 +52,7 @@ class Settings(BaseSettings):
     read_statement_timeout_s: float = Field(
         default=30.0,
         ge=0.0,
-        description="statement timeout of an OGC API read (items, a feature, a tile); 0: none",
+        description="statement timeout of an OGC API read (items, a feature, a tile) or a Squidle+ /api read; 0: none",
     )
     cors_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list,

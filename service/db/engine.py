@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
 
 from sqlalchemy import Connection, Engine, create_engine, text
 from sqlalchemy.engine import make_url
+from sqlalchemy.exc import OperationalError
 
+from service.errors import TooExpensive
 from service.settings import PROJECT_ROOT, Settings
+
+QUERY_CANCELED = "57014"  # the SQLSTATE of a statement cancelled by statement_timeout
 
 
 def resolve_database_url(settings: Settings) -> str:
@@ -80,3 +86,20 @@ def set_local_timeout(conn: Connection, setting: str, seconds: float) -> None:
     conn.execute(
         text("SELECT set_config(:name, :t, true)"), {"name": setting, "t": f"{int(seconds * 1000)}ms"}
     )
+
+
+@contextmanager
+def bounded_read(engine: Engine, timeout_s: float, narrow: str) -> Iterator[Connection]:
+    """A transaction whose statements are cancelled after ``timeout_s`` (0: never), so a read too
+    broad for the data does not keep working in PostgreSQL after its client has left. A cancelled
+    read raises ``TooExpensive`` (a 422) naming the limit and ``narrow``: how to ask for less."""
+    try:
+        with engine.begin() as conn:
+            set_local_timeout(conn, "statement_timeout", timeout_s)
+            yield conn
+    except OperationalError as exc:
+        if getattr(exc.orig, "sqlstate", None) != QUERY_CANCELED:
+            raise
+        raise TooExpensive(
+            f"the request ran longer than {timeout_s:g} s and was cancelled; {narrow}"
+        ) from None

@@ -6,36 +6,15 @@ estimate for large counts) is ``service.db.ogc``; ``service.api.ogc`` renders th
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
-from sqlalchemy import Connection, Engine
-from sqlalchemy.exc import OperationalError
+from sqlalchemy import Engine
 
 from service.db import ogc as store
-from service.db.engine import set_local_timeout
+from service.db.engine import bounded_read
 from service.db.ogc import FeatureFilter, FeaturePage
-from service.errors import TooExpensive
 
-QUERY_CANCELED = "57014"
-
-
-@contextmanager
-def _bounded_read(engine: Engine, timeout_s: float) -> Iterator[Connection]:
-    """A read-only transaction whose statements are cancelled after ``timeout_s`` (0: never), so
-    a request too broad for the data does not keep working in PostgreSQL after its client left."""
-    try:
-        with engine.begin() as conn:
-            set_local_timeout(conn, "statement_timeout", timeout_s)
-            yield conn
-    except OperationalError as exc:
-        if getattr(exc.orig, "sqlstate", None) != QUERY_CANCELED:
-            raise
-        raise TooExpensive(
-            f"the request ran longer than {timeout_s:g} s and was cancelled; narrow it with bbox, "
-            "site_id, visit_id or a smaller limit",
-        ) from None
+OGC_NARROW = "narrow it with bbox, site_id, visit_id or a smaller limit"
 
 
 def extents(engine: Engine) -> dict[str, Any]:
@@ -52,12 +31,12 @@ def feature_page(
     exact_count_limit: int,
     timeout_s: float = 0.0,
 ) -> FeaturePage:
-    with _bounded_read(engine, timeout_s) as conn:
+    with bounded_read(engine, timeout_s, OGC_NARROW) as conn:
         return store.feature_page(conn, collection, flt, limit, offset, exact_count_limit)
 
 
 def feature_by_id(engine: Engine, collection: str, feature_id: int, timeout_s: float = 0.0) -> str | None:
-    with _bounded_read(engine, timeout_s) as conn:
+    with bounded_read(engine, timeout_s, OGC_NARROW) as conn:
         return store.feature_by_id(conn, collection, feature_id)
 
 
@@ -71,5 +50,5 @@ def vector_tile(
     limit: int,
     timeout_s: float = 0.0,
 ) -> bytes:
-    with _bounded_read(engine, timeout_s) as conn:
+    with bounded_read(engine, timeout_s, OGC_NARROW) as conn:
         return store.vector_tile(conn, collection, z, x, y, flt, limit)

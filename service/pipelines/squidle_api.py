@@ -17,6 +17,8 @@ visit:
 Those are top-level filters; any other filter, ``order_by``, ``limit``, ``offset`` and paging then
 apply to those rows in memory (:mod:`service.squidle.memory`, the same semantics as the SQL).
 Without ``order_by`` links come highest IoU first. A key limited to sites sees only their rows.
+Every read runs under ``BENTHIC_READ_STATEMENT_TIMEOUT_S`` (``bounded_read``): a search too broad
+for the data is cancelled in PostgreSQL and answered 422 with ``NARROW``.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from sqlalchemy import Connection, Engine, RowMapping
 from service.db import api_keys as key_store
 from service.db import links as link_store
 from service.db import squidle as store
+from service.db.engine import bounded_read
 from service.domain.api_keys import Principal
 from service.domain.ids import parse_key
 from service.errors import NotFound, Unauthorized
@@ -56,6 +59,9 @@ from service.squidle.query import (
 RESOURCES = tuple(BENTHIC_API_RESOURCES)
 LINK_PINS = ("media_id", "other_media_id", "deployment_id", "other_deployment_id")
 BY_IOU = (OrderBy("iou", descending=True),)
+NARROW = (  # what a search cancelled at its statement timeout is told to do
+    "narrow it with more filters (deployment_id, media_id, geo_in_bbox) or a smaller results_per_page or limit"
+)
 
 
 def _schema(resource: str) -> Any:
@@ -78,13 +84,22 @@ def _shape(conn: Connection, resource: str, rows: Sequence[RowMapping]) -> list[
     return [shape(r, deps.get(r["deployment_id"])) for r in rows]
 
 
-def search(engine: Engine, resource: str, query_string: str | bytes, site_ids: Collection[int] | None) -> Any:
-    """The envelope of one page, or the one object of a ``single`` search."""
+def search(
+    engine: Engine,
+    resource: str,
+    query_string: str | bytes,
+    site_ids: Collection[int] | None,
+    timeout_s: float = 0.0,
+) -> Any:
+    """The envelope of one page, or the one object of a ``single`` search; its statements are
+    cancelled after ``timeout_s`` (0: never) with a 422 that says how to narrow the search."""
     request = parse_list_request(query_string, _schema(resource), BENTHIC_API_RESOURCES)
     if resource == "media_link":
-        return _link_search(engine, request.query, request.page, request.results_per_page, site_ids)
+        return _link_search(
+            engine, request.query, request.page, request.results_per_page, site_ids, timeout_s
+        )
     sql = store.restless(_sites(site_ids))
-    with engine.connect() as conn:
+    with bounded_read(engine, timeout_s, NARROW) as conn:
         if request.query.single:
             return single_result(
                 _shape(conn, resource, store.fetch_single(conn, sql, resource, request.query))
@@ -94,7 +109,7 @@ def search(engine: Engine, resource: str, query_string: str | bytes, site_ids: C
 
 
 def get_object(
-    engine: Engine, resource: str, object_id: str, site_ids: Collection[int] | None
+    engine: Engine, resource: str, object_id: str, site_ids: Collection[int] | None, timeout_s: float = 0.0
 ) -> dict[str, Any]:
     _schema(resource)
     missing = NotFound(f"No result found: no {resource} with id {object_id!r}")
@@ -103,7 +118,7 @@ def get_object(
         if pair is None:
             raise missing
         query = Query((Condition("media_id", Op.EQ, pair[0]), Condition("other_media_id", Op.EQ, pair[1])))
-        with engine.connect() as conn:
+        with bounded_read(engine, timeout_s, NARROW) as conn:
             rows = _link_records(conn, query, site_ids)
         if not rows:
             raise missing
@@ -112,7 +127,7 @@ def get_object(
     if key is None:
         raise missing
     sql = store.restless(_sites(site_ids))
-    with engine.connect() as conn:
+    with bounded_read(engine, timeout_s, NARROW) as conn:
         row = store.fetch_by_id(conn, sql, resource, key)
         if row is None:
             raise missing
@@ -223,9 +238,14 @@ def _link_records(conn: Connection, query: Query, site_ids: Collection[int] | No
 
 
 def _link_search(
-    engine: Engine, query: Query, page: int, results_per_page: int, site_ids: Collection[int] | None
+    engine: Engine,
+    query: Query,
+    page: int,
+    results_per_page: int,
+    site_ids: Collection[int] | None,
+    timeout_s: float,
 ) -> Any:
-    with engine.connect() as conn:
+    with bounded_read(engine, timeout_s, NARROW) as conn:
         rows = _link_records(conn, query, site_ids)
     if query.single:
         limited = rows[query.offset :]
@@ -235,11 +255,11 @@ def _link_search(
 
 
 def media_link_rows(
-    engine: Engine, query_string: str | bytes, site_ids: Collection[int] | None
+    engine: Engine, query_string: str | bytes, site_ids: Collection[int] | None, timeout_s: float = 0.0
 ) -> list[Record]:
     """Every media_link row the query selects (its ``limit`` and ``offset`` apply; no paging)."""
     request = parse_list_request(query_string, BENTHIC_API_RESOURCES["media_link"], BENTHIC_API_RESOURCES)
-    with engine.connect() as conn:
+    with bounded_read(engine, timeout_s, NARROW) as conn:
         rows = _link_records(conn, request.query, site_ids)
     rows = rows[request.query.offset :]
     return rows if request.query.limit is None else rows[: request.query.limit]

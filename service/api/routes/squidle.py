@@ -90,6 +90,11 @@ def login(engine: EngineDep, principal: PrincipalDep) -> dict[str, Any]:
     return uc.login_user(engine, principal)
 
 
+def _timeout(request: Request) -> float:
+    """``BENTHIC_READ_STATEMENT_TIMEOUT_S``: a search running longer is cancelled (422)."""
+    return float(request.app.state.settings.read_statement_timeout_s)
+
+
 def _collection(resource: str) -> Callable[..., Response]:
     def endpoint(
         request: Request,
@@ -99,15 +104,17 @@ def _collection(resource: str) -> Callable[..., Response]:
         page: PageParam = None,
         results_per_page: PerPageParam = None,
     ) -> Response:
-        return JSONResponse(uc.search(engine, resource, request.scope["query_string"], principal.site_ids))
+        return JSONResponse(
+            uc.search(engine, resource, request.scope["query_string"], principal.site_ids, _timeout(request))
+        )
 
     endpoint.__doc__ = f"{_ABOUT[resource]}: {{objects, num_results, page, total_pages, num_pages}}"
     return endpoint
 
 
 def _instance(resource: str) -> Callable[..., Response]:
-    def endpoint(object_id: str, engine: EngineDep, principal: PrincipalDep) -> Response:
-        return JSONResponse(uc.get_object(engine, resource, object_id, principal.site_ids))
+    def endpoint(request: Request, object_id: str, engine: EngineDep, principal: PrincipalDep) -> Response:
+        return JSONResponse(uc.get_object(engine, resource, object_id, principal.site_ids, _timeout(request)))
 
     endpoint.__doc__ = f"one {resource} by id" + (
         ' ("<media_id>-<other_media_id>")' if resource == "media_link" else ""
@@ -126,7 +133,7 @@ def media_link_export(
     """E.g. one deployment pair: ``q={"filters":[{"name":"deployment_id","op":"eq","val":A},
     {"name":"other_deployment_id","op":"eq","val":B}]}``. Columns: media_key, other_media_key, iou,
     distance_m and the ids."""
-    rows = uc.media_link_rows(engine, request.scope["query_string"], principal.site_ids)
+    rows = uc.media_link_rows(engine, request.scope["query_string"], principal.site_ids, _timeout(request))
     return csv_response(MEDIA_LINK_CSV, ([r[c] for c in MEDIA_LINK_CSV] for r in rows), "media_link.csv")
 
 
