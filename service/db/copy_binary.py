@@ -239,17 +239,25 @@ _SEND: dict[str, tuple[str, Any]] = {
 QUAD_WKB_HEADER = bytes([1, 3, 0, 0, 0, 1, 0, 0, 0, 5, 0, 0, 0])  # NDR, Polygon, 1 ring, 5 points
 
 
+def fixed_width_row(columns: Sequence[tuple[str, str, str]]) -> tuple[str, np.dtype]:
+    """The SQL of one row as the concatenation of its values' binary ``send`` forms, and the numpy
+    dtype that reads such rows back: ``columns`` are (field name, SQL expression, type). The
+    expressions must not be NULL."""
+    sql = " || ".join(f"{_SEND[kind][0]}({expr})" for _, expr, kind in columns)  # "" sends a bytea as is
+    return sql, np.dtype([(name, _SEND[kind][1]) for name, _, kind in columns])
+
+
 def fetch_fixed_width(
     conn: Connection, select_sql: str, params: Sequence[object], columns: Sequence[tuple[str, str]]
 ) -> np.ndarray:
-    """Rows of ``select_sql`` as a numpy structured array, sent by the server as one bytea.
+    """Rows of ``select_sql`` as a numpy structured array (fields ``c0``, ``c1``, ...), sent by the
+    server as one bytea.
 
     ``columns`` are (SQL expression, type) over ``select_sql``'s output aliased ``r``; the server
     concatenates each row's binary ``send`` form (``string_agg``), so 300,000 rows arrive in one
     value instead of 300,000 Python tuples. NULLs are not allowed.
     """
-    exprs = " || ".join(f"{_SEND[kind][0]}({expr})" for expr, kind in columns)  # "" sends the bytea as is
-    dtype = np.dtype([(f"c{i}", _SEND[kind][1]) for i, (_, kind) in enumerate(columns)])
+    exprs, dtype = fixed_width_row([(f"c{i}", expr, kind) for i, (expr, kind) in enumerate(columns)])
     pg = driver_connection(conn)
     with pg.cursor(binary=True) as cur:
         cur.execute(f"SELECT string_agg({exprs}, ''::bytea) FROM ({select_sql}) r", params)

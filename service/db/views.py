@@ -13,10 +13,17 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.lib.recfunctions import structured_to_unstructured
 from sqlalchemy import Connection, text
 
 from service.db.copy import driver_connection
-from service.db.copy_binary import copy_binary, float8_array_column, float8_column, text_column
+from service.db.copy_binary import (
+    copy_binary,
+    fixed_width_row,
+    float8_array_column,
+    float8_column,
+    text_column,
+)
 from service.db.sites import bump_content_version
 from service.domain.views import ViewTable
 from service.errors import Conflict
@@ -193,20 +200,16 @@ class StoredViews:
 
 _LOADED_FLOATS = ("timestamp", "lat", "lon", "depth", "roll", "pitch", "heading", "altitude", "north", "east")
 _LOADED_ARRAYS = (("corner_ranges", 4), ("rotation_local_camera", 9), ("footprint_given", 8))
-_LOAD_DTYPE = np.dtype(
-    [("id", ">i8"), *((c, ">f8") for c in _LOADED_FLOATS)]
-    + [f for col, k in _LOADED_ARRAYS for f in ((f"{col}_n", ">i4"), (col, ">f8", (k,)))]
-)
-_LOAD_ROW = " || ".join(
+_LOAD_ROW, _LOAD_DTYPE = fixed_width_row(
     [
-        "int8send(id)",
-        *(f"float8send(coalesce({c}, 'NaN'::float8))" for c in _LOADED_FLOATS),
+        ("id", "id", "int8"),
+        *((c, f"coalesce({c}, 'NaN'::float8)", "float8") for c in _LOADED_FLOATS),
         *(
-            part
+            column
             for col, k in _LOADED_ARRAYS
-            for part in (
-                f"int4send(coalesce(cardinality({col}), -1))",  # -1: NULL
-                *(f"float8send(coalesce({col}[{i}], 'NaN'::float8))" for i in range(1, k + 1)),
+            for column in (
+                (f"{col}_n", f"coalesce(cardinality({col}), -1)", "int4"),  # -1: NULL
+                *((f"{col}_{i}", f"coalesce({col}[{i}], 'NaN'::float8)", "float8") for i in range(1, k + 1)),
             )
         ),
     ]
@@ -226,7 +229,9 @@ def _array_column(rows: np.ndarray, name: str, k: int) -> np.ndarray | None:
         return None
     if not np.all(sizes[present] == k):
         raise ValueError(f"a stored {name} does not have {k} elements")
-    out = rows[name].astype(np.float64)
+    out = structured_to_unstructured(
+        rows[[f"{name}_{i}" for i in range(1, k + 1)]], dtype=np.float64, copy=True
+    )
     out[~present] = np.nan
     return out
 
