@@ -36,13 +36,15 @@ class FootprintSet:
 
 
 def candidate_pairs(corners_a: np.ndarray, corners_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Row indices (ia, ib) of the (N, 4, 2) lon/lat footprints whose bounding boxes overlap."""
+    """Row indices (ia, ib) of the (N, 4, 2) lon/lat footprints whose bounding boxes overlap,
+    ordered by ia (the tree holds b's boxes and is queried with a's), so that sorting them by
+    (ia, ib) after the IoU meets runs that are already in order."""
     if len(corners_a) == 0 or len(corners_b) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     lo_a, hi_a = corners_a.min(axis=1), corners_a.max(axis=1)
     lo_b, hi_b = corners_b.min(axis=1), corners_b.max(axis=1)
-    tree = shapely.STRtree(shapely.box(lo_a[:, 0], lo_a[:, 1], hi_a[:, 0], hi_a[:, 1]))
-    ib, ia = tree.query(shapely.box(lo_b[:, 0], lo_b[:, 1], hi_b[:, 0], hi_b[:, 1]))
+    tree = shapely.STRtree(shapely.box(lo_b[:, 0], lo_b[:, 1], hi_b[:, 0], hi_b[:, 1]))
+    ia, ib = tree.query(shapely.box(lo_a[:, 0], lo_a[:, 1], hi_a[:, 0], hi_a[:, 1]))
     return ia.astype(np.int64), ib.astype(np.int64)
 
 
@@ -75,7 +77,9 @@ def links_above(
     iou = pair_iou(corners_a, corners_b, ia, ib)
     keep = iou > min_iou
     ia, ib, iou = ia[keep], ib[keep], iou[keep]
-    order = np.lexsort((ib, ia))
+    # (ia, ib) order, as np.lexsort((ib, ia)) gives it: one stable sort of a single key, which is
+    # cheap on candidates that arrive ordered by ia (candidate_pairs)
+    order = np.argsort(ia * np.int64(max(len(corners_b), 1)) + ib, kind="stable")
     ia, ib, iou = ia[order], ib[order], iou[order]
     (na, ea), (nb, eb) = north_east_a, north_east_b
     dist = np.hypot(np.asarray(na)[ia] - np.asarray(nb)[ib], np.asarray(ea)[ia] - np.asarray(eb)[ib])

@@ -64,10 +64,23 @@ class LinkSummary:
     p95_m: float | None
 
 
+def distinct_count(index: np.ndarray) -> int:
+    """How many different integers ``index`` holds: a mark per value when they span little more
+    than their count (row indices: O(n), no sort), else ``np.unique``. The same count either way."""
+    if len(index) == 0:
+        return 0
+    lo, hi = int(index.min()), int(index.max())
+    if hi - lo > 4 * len(index):
+        return len(np.unique(index))
+    seen = np.zeros(hi - lo + 1, dtype=bool)
+    seen[np.asarray(index) - lo] = True
+    return int(np.count_nonzero(seen))
+
+
 def link_summary(link_query_index: np.ndarray, link_distance_m: np.ndarray) -> LinkSummary:
     n = len(link_query_index)
     return LinkSummary(
-        n, len(np.unique(link_query_index)), float(np.percentile(link_distance_m, 95)) if n else None
+        n, distinct_count(link_query_index), float(np.percentile(link_distance_m, 95)) if n else None
     )
 
 
