@@ -133,7 +133,7 @@ def main() -> int:
             "--workers",
             "1",
             "--request-timeout",
-            "60",
+            "90",  # above the longest job long poll (GET /v1/jobs/{id}?wait_s=60)
             "--suppress-health-check",
             "all",
             "--continue-on-failure",

@@ -54,7 +54,16 @@ def serve(
     background = [in_process_worker(concurrency)] if worker else []
     app = create_app(url, settings=settings, background=background)
     ready_process(warm_up_kernels)  # the app's start-up warm-up then finds them loaded
-    uvicorn.run(app, host=host, port=port, log_level="warning")
+
+    class Server(uvicorn.Server):
+        def handle_exit(self, sig: int, frame: object) -> None:
+            # uvicorn waits for open requests before it stops: answer the held job long polls now
+            watch = getattr(app.state, "job_watch", None)
+            if watch is not None:
+                watch.close()
+            super().handle_exit(sig, frame)  # type: ignore[arg-type]
+
+    Server(uvicorn.Config(app, host=host, port=port, log_level="warning")).run()
 
 
 def worker(

@@ -28,6 +28,7 @@ from service.api import link_text
 from service.api.bodies import BodyLimitMiddleware
 from service.api.docs import docs_router
 from service.api.errors import install_error_handlers
+from service.api.job_watch import JobWatch
 from service.api.json_body import SafeJSONResponse
 from service.api.leaderboard_page import leaderboard_router
 from service.api.map_page import map_router
@@ -107,6 +108,7 @@ def create_app(
         app.state.settings = settings
         app.state.response_cache = ResponseCache(settings.response_cache_bytes)
         app.state.job_queue = ProcrastinateQueue(jobs_app, engine)
+        app.state.job_watch = JobWatch(engine)
         runtime = AppRuntime(engine, settings, jobs_app)
         # before serving and before the in-process worker takes a job: plans and links are computed
         # with the same kernels, so no request or job pays their loading or a first connection

@@ -57,6 +57,9 @@ def wait_for_job(c: httpx.Client, job_id: int, label: str) -> dict[str, Any]:
     if job["status"] == "failed":
         console.print(f"[red]job {job_id} failed[/]: {escape(str(job['error']))}")
         raise typer.Exit(1)
+    if job["status"] == "cancelled":
+        console.print(f"[red]job {job_id} was cancelled[/]: {escape(str(job['message']))}")
+        raise typer.Exit(1)
     return job
 
 

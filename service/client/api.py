@@ -11,6 +11,7 @@ from typing import Any
 import httpx
 import numpy as np
 
+from service.domain.jobs import FINISHED_STATUSES
 from service.domain.views import ViewTable
 from service.geometry.camera_model import Camera, Extrinsics
 
@@ -34,24 +35,39 @@ def poll_job(
     on_progress: Callable[[dict[str, Any]], None] | None = None,
     poll_s: float = 0.2,
     timeout_s: float = 3600,
+    wait_s: float = 10.0,
 ) -> dict[str, Any]:
-    """Poll ``GET /v1/jobs/{id}`` until the job succeeded or failed; returns it (either way).
+    """Wait for the job to finish (succeeded, failed or cancelled); returns it either way.
 
-    The one job-polling loop: the CLI's progress bars, the demo and the tests all use it.
+    The one job-polling loop: the CLI's progress bars, the demo and the tests all use it. Each
+    request is a long poll (``GET /v1/jobs/{id}?wait_s=``): the server answers when the job
+    changes, so ``on_progress`` sees every change as it happens, with a request per change.
+    ``poll_s`` is the pause before asking again when an answer came back at once unchanged (a
+    server that does not hold requests). ``wait_s`` stays under the client's read timeout.
     """
     deadline = time.monotonic() + timeout_s
+    read_timeout = http.timeout.read
+    seen: tuple[Any, ...] | None = None
     while True:
-        r = http.get(f"/v1/jobs/{job_id}")
+        wait = max(0.0, min(wait_s, deadline - time.monotonic()))
+        if read_timeout is not None:
+            wait = min(wait, 0.8 * read_timeout)
+        asked = time.monotonic()
+        r = http.get(f"/v1/jobs/{job_id}", params={"wait_s": round(wait, 3)} if wait > 0 else None)
         if r.status_code >= 400:
             raise ApiCallError(r)
         job = r.json()
         if on_progress:
             on_progress(job)
-        if job["status"] in ("succeeded", "failed"):
+        if job["status"] in FINISHED_STATUSES:
             return job
         if time.monotonic() > deadline:
             raise TimeoutError(f"job {job_id} still {job['status']} after {timeout_s} s")
-        time.sleep(poll_s)
+        state = (job["status"], job["progress"], job.get("message"))
+        took = time.monotonic() - asked
+        if state == seen and took < poll_s:  # answered at once with nothing new: not held
+            time.sleep(poll_s - took)
+        seen = state
 
 
 def views_payload(views: ViewTable) -> list[dict[str, Any]]:
@@ -198,10 +214,12 @@ class BenthicClient:
         poll_s: float = 0.2,
         timeout_s: float = 3600,
     ) -> dict[str, Any]:
-        """The finished job; raises when it failed."""
+        """The finished job; raises when it failed or was cancelled."""
         job = poll_job(self.http, job_id, on_progress, poll_s, timeout_s)
         if job["status"] == "failed":
             raise RuntimeError(f"job {job_id} failed: {job['error']}")
+        if job["status"] == "cancelled":
+            raise RuntimeError(f"job {job_id} was cancelled: {job['message']}")
         return job
 
     def put_point_cloud(self, visit_id: int, ply: bytes, crs: str) -> dict[str, Any]:

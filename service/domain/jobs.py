@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 JOB_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
+FINISHED_STATUSES = ("succeeded", "failed", "cancelled")  # a job in one of these no longer changes
 
 
 @dataclass
