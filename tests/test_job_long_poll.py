@@ -10,6 +10,7 @@ bad ``wait_s`` values are refused by name.
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import signal
 import threading
@@ -17,8 +18,11 @@ import time
 from pathlib import Path
 
 import httpx
+import psycopg
+import pytest
 from sqlalchemy import create_engine, text
 
+from service.api.job_watch import JobWatch
 from service.client.api import poll_job
 from tests.conftest import start_server
 from tests.test_job_integrity import app_client, new_site, post_views
@@ -174,3 +178,31 @@ def test_stopping_the_server_answers_held_requests_at_once(db_url: str, tmp_path
             assert time.monotonic() - t0 < 30  # SIGTERM ended it, not the end of the 60 s hold
     finally:
         server.stop()
+
+
+def test_a_waiter_that_comes_while_the_poller_stops_gets_a_new_one(
+    db_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the poller decides to stop, then closes its connection (an await): a request that comes
+    # meanwhile must not be left to wait out its whole hold
+    close = psycopg.AsyncConnection.close
+
+    async def slow_close(self: psycopg.AsyncConnection) -> None:
+        await asyncio.sleep(0.5)
+        await close(self)
+
+    monkeypatch.setattr(psycopg.AsyncConnection, "close", slow_close)
+    gone = ("queued", 0.0, None)  # job -1 does not exist: the first look wakes its waiter
+
+    async def scenario() -> tuple[float, float]:
+        watch = JobWatch(create_engine(db_url), interval_s=0.01)
+        t0 = time.monotonic()
+        await watch.until_changed(-1, gone, 20)
+        first = time.monotonic() - t0
+        await asyncio.sleep(0.1)  # the poller has seen nobody waiting and is closing
+        t0 = time.monotonic()
+        await watch.until_changed(-1, gone, 20)
+        return first, time.monotonic() - t0
+
+    first, second = asyncio.run(scenario())
+    assert first < 20 and second < 20  # both woken by a look, not by the end of the hold

@@ -54,7 +54,7 @@ class JobWatch:
         woken: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         entry = (seen, woken)
         self._waiting.setdefault(job_id, []).append(entry)
-        if self._poller is None or self._poller.done():
+        if self._poller is None or self._poller.done():  # _poll clears it as it decides to stop
             self._poller = asyncio.create_task(self._poll())
         try:
             with contextlib.suppress(TimeoutError):
@@ -69,11 +69,12 @@ class JobWatch:
     async def _poll(self) -> None:
         conn: psycopg.AsyncConnection | None = None
         try:
-            while self._waiting:
+            while True:
                 await asyncio.sleep(self._interval_s)
                 ids = list(self._waiting)
-                if not ids:
-                    break
+                if not ids:  # no await between this look and the reset: a new waiter starts a new poller
+                    self._poller = None
+                    return
                 if self._closing:
                     for waiters in self._waiting.values():
                         for _, woken in waiters:
@@ -87,7 +88,7 @@ class JobWatch:
                     states: dict[int, JobState] | None = {
                         int(i): (str(s), float(p), m) for i, s, p, m in await cur.fetchall()
                     }
-                except psycopg.Error:  # the database is unreachable: wake everyone; each request
+                except Exception:  # the database is unreachable: wake everyone; each request
                     states = None  # reads its job again and answers what that read gives (an error)
                     if conn is not None:
                         await conn.close()
