@@ -4,6 +4,7 @@ migration 0014, and the size a link takes on disk."""
 
 from __future__ import annotations
 
+import itertools
 import struct
 
 import numpy as np
@@ -180,3 +181,55 @@ def test_migration_0014_turns_link_rows_into_the_same_blocks(db_url: str) -> Non
     assert np.array_equal(got.view_a, view_a) and np.array_equal(got.view_b, view_b)
     assert got.iou.tobytes() == iou.tobytes() and got.distance_m.tobytes() == dist.tobytes()
     assert set(got.visit_a.tolist()) == {10} and set(got.visit_b.tolist()) == {11}
+
+
+def _reference_bodies(
+    site: int, va: int, vb: int, a: np.ndarray, b: np.ndarray, iou: np.ndarray, d: np.ndarray
+):  # type: ignore[no-untyped-def]
+    """Block by block, the plainest encoding: each block's links and offsets taken one block at a
+    time, grouped by block length in block order (what ``encode_blocks`` must send)."""
+    from service.db.link_blocks import _encode
+
+    cuts = block_bounds(a, b)
+    per_length: dict[int, list[bytes]] = {}
+    for i, (s, e) in enumerate(itertools.pairwise(cuts)):
+        rows = {
+            "site_id": np.array([site]),
+            "visit_a": np.array([va]),
+            "visit_b": np.array([vb]),
+            "block": np.array([i]),
+            "view_a0": a[s : s + 1],
+            "view_a1": a[e - 1 : e],
+            "view_b0": np.array([b[s:e].min()]),
+            "view_b1": np.array([b[s:e].max()]),
+            "n": np.array([e - s]),
+            "max_distance_m": np.array([d[s:e].max()]),
+        }
+        arrays = {
+            "a_off": (a[s:e] - a[s])[None],
+            "b_off": (b[s:e] - b[s:e].min())[None],
+            "iou": iou[s:e][None],
+            "distance_m": d[s:e][None],
+        }
+        per_length.setdefault(int(e - s), []).append(_encode(rows, arrays, int(e - s)))
+    return len(cuts) - 1, [b"".join(per_length[n]) for n in sorted(per_length)]
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_encode_blocks_sends_what_block_by_block_encoding_sends(sparse: bool) -> None:
+    from service.db.link_blocks import encode_blocks
+
+    rng = np.random.default_rng(11)
+    if sparse:  # ids far apart: spans force cuts, so blocks of one length are not consecutive
+        a = np.sort(rng.integers(0, 10**6, 4000)).astype(np.int64)
+        b = rng.integers(0, 10**10, 4000).astype(np.int64)
+    else:  # a visit pair's ids: full blocks of 360 and a shorter last one
+        a = np.repeat(np.arange(100, 1100, dtype=np.int64), 7)
+        b = (5000 + np.sort(rng.integers(0, 3000, (1000, 7)), axis=1)).ravel()
+    order = np.lexsort((b, a))
+    a, b = a[order], b[order]
+    iou, d = rng.random(len(a)), rng.random(len(a)) * 4
+    m, bodies = encode_blocks(5, 1, 2, a, b, iou, d)
+    want_m, want = _reference_bodies(5, 1, 2, a, b, iou, d)
+    assert m == want_m and len(bodies) == len(want) >= 2
+    assert bodies == want

@@ -96,8 +96,7 @@ def _encode(rows: dict[str, np.ndarray], arrays: dict[str, np.ndarray], n: int) 
     return rec.tobytes()
 
 
-def write_blocks(
-    conn: Connection,
+def encode_blocks(
     site_id: int,
     visit_a: int,
     visit_b: int,
@@ -105,21 +104,24 @@ def write_blocks(
     view_b: np.ndarray,
     iou: np.ndarray,
     distance_m: np.ndarray,
-) -> int:
-    """COPY a pair's links (sorted by view_a, view_b) as blocks; returns the number of blocks.
+) -> tuple[int, list[bytes]]:
+    """A pair's links (sorted by view_a, view_b) as COPY BINARY tuples of ``link_blocks``: the
+    number of blocks and the bodies, one per block length.
 
     Blocks of equal length are encoded together, each group as one structured numpy array (no
-    per-row or per-element Python); a pair usually has two lengths, 360 and its last block's.
+    per-row or per-element Python); a pair usually has two lengths, 360 and its last block's. A
+    group of consecutive blocks (all of them, unless a span forced a cut) reads its links as a
+    slice reshaped to (blocks, length), and each block's offsets are its links minus the block's
+    first view_a and smallest view_b, broadcast: no gather of the links through an index array.
     """
     view_a, view_b = np.asarray(view_a, dtype=np.int64), np.asarray(view_b, dtype=np.int64)
     iou, distance_m = np.asarray(iou, dtype=np.float64), np.asarray(distance_m, dtype=np.float64)
     if len(view_a) == 0:
-        return 0
+        return 0, []
     cuts = block_bounds(view_a, view_b)
     starts, counts = cuts[:-1], np.diff(cuts)
     m = len(starts)
     a0, b0 = view_a[starts], np.minimum.reduceat(view_b, starts)
-    block_of = np.repeat(np.arange(m), counts)
     rows = {
         "site_id": np.full(m, site_id),
         "visit_a": np.full(m, visit_a),
@@ -132,24 +134,37 @@ def write_blocks(
         "n": counts,
         "max_distance_m": np.maximum.reduceat(distance_m, starts),
     }
-    links = {
-        "a_off": view_a - a0[block_of],
-        "b_off": view_b - b0[block_of],
-        "iou": iou,
-        "distance_m": distance_m,
-    }
+    links = {"a_off": view_a, "b_off": view_b, "iou": iou, "distance_m": distance_m}
     bodies = []
     for n in np.unique(counts):
         sel = np.flatnonzero(counts == n)
-        members = (starts[sel][:, None] + np.arange(n)[None, :]).ravel()
-        bodies.append(
-            _encode(
-                {k: v[sel] for k, v in rows.items()},
-                {k: v[members].reshape(len(sel), n) for k, v in links.items()},
-                int(n),
-            )
-        )
-    copy_encoded(conn, "link_blocks", _NAMES, bodies)
+        k, first = len(sel), int(starts[sel[0]])
+        if np.array_equal(starts[sel], first + n * np.arange(k)):  # consecutive: a slice
+            group = {name: v[first : first + k * n].reshape(k, n) for name, v in links.items()}
+        else:
+            members = (starts[sel][:, None] + np.arange(n)[None, :]).ravel()
+            group = {name: v[members].reshape(k, n) for name, v in links.items()}
+        group["a_off"] = group["a_off"] - a0[sel][:, None]
+        group["b_off"] = group["b_off"] - b0[sel][:, None]
+        bodies.append(_encode({name: v[sel] for name, v in rows.items()}, group, int(n)))
+    return m, bodies
+
+
+def write_blocks(
+    conn: Connection,
+    site_id: int,
+    visit_a: int,
+    visit_b: int,
+    view_a: np.ndarray,
+    view_b: np.ndarray,
+    iou: np.ndarray,
+    distance_m: np.ndarray,
+) -> int:
+    """COPY a pair's links (sorted by view_a, view_b) as blocks (:func:`encode_blocks`); returns
+    the number of blocks."""
+    m, bodies = encode_blocks(site_id, visit_a, visit_b, view_a, view_b, iou, distance_m)
+    if m:
+        copy_encoded(conn, "link_blocks", _NAMES, bodies)
     return m
 
 
