@@ -7,9 +7,9 @@ small prepared statement for all waiting requests together (docs/architecture.md
 runs").
 
 The poller is an asyncio task of the server's event loop. It runs while any request waits: every
-``interval_s`` it reads the waited-for jobs in one statement, over one asynchronous autocommit
-connection of its own, and wakes each request whose job no longer matches what it saw. A waiting
-request holds no thread and no connection. When the server stops (``benthic serve`` on SIGTERM),
+``interval_s`` it reads the waited-for jobs in one statement (``service.db.jobs.job_states``),
+over one asynchronous autocommit connection of its own, and wakes each request whose job no
+longer matches what it saw. A waiting request holds no thread and no connection. When the server stops (``benthic serve`` on SIGTERM),
 :meth:`JobWatch.close` answers the held requests at once, so they do not hold up its shutdown.
 """
 
@@ -22,10 +22,7 @@ import psycopg
 from sqlalchemy import Engine
 
 from service.db.engine import libpq_conninfo
-
-JobState = tuple[str, float, str | None]  # status, progress, message
-
-STATES_SQL = "SELECT id, status, progress, message FROM jobs WHERE id = ANY(%s)"  # jobs: read by id
+from service.db.jobs import JobState, job_states
 
 
 class JobWatch:
@@ -84,10 +81,7 @@ class JobWatch:
                 try:
                     if conn is None or conn.closed:
                         conn = await psycopg.AsyncConnection.connect(self._conninfo, autocommit=True)
-                    cur = await conn.execute(STATES_SQL, (ids,), prepare=True)
-                    states: dict[int, JobState] | None = {
-                        int(i): (str(s), float(p), m) for i, s, p, m in await cur.fetchall()
-                    }
+                    states: dict[int, JobState] | None = await job_states(conn, ids)
                 except Exception:  # the database is unreachable: wake everyone; each request
                     states = None  # reads its job again and answers what that read gives (an error)
                     if conn is not None:

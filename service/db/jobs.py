@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import psycopg
 from sqlalchemy import Connection, Engine, text
 
 from service.domain.jobs import JobRecord
@@ -44,6 +45,18 @@ _JOB_COLUMNS = (
 def get_job(conn: Connection, job_id: int) -> JobRecord | None:
     row = conn.execute(text(f"SELECT {_JOB_COLUMNS} FROM jobs WHERE id = :id"), {"id": job_id}).first()
     return None if row is None else JobRecord(**row._asdict())
+
+
+JobState = tuple[str, float, str | None]  # status, progress, message: what a long poll watches
+
+
+async def job_states(conn: psycopg.AsyncConnection, job_ids: list[int]) -> dict[int, JobState]:
+    """The state of each of ``job_ids`` that exists, in one prepared statement (the long poll's
+    look, ``service/api/job_watch.py``, over its own asynchronous connection)."""
+    cur = await conn.execute(
+        "SELECT id, status, progress, message FROM jobs WHERE id = ANY(%s)", (job_ids,), prepare=True
+    )
+    return {int(i): (str(s), float(p), m) for i, s, p, m in await cur.fetchall()}
 
 
 def site_of_job(conn: Connection, job_id: int) -> tuple[bool, int | None]:
