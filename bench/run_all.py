@@ -28,6 +28,7 @@ BENCHES = [
     ("survey planning: predicted vs flown links", ["bench_planning.py"]),
     ("registration of a 35 m site vs the Open3D tutorial", ["bench_registration.py"]),
     ("workers scale: jobs/s of 1 and 2 worker processes, 8 sites", ["bench_workers.py"]),
+    ("waiting for a job: polling every 50 ms vs the long poll", ["bench_job_wait.py"]),
     ("FAISS presets vs exact search at 100k database views", ["bench_faiss_presets.py"]),
     ("OGC API SQL on a million footprints: pages, counts, bbox, tiles", ["bench_ogc.py"]),
     ("a million views over 50 sites through the API, two workers", ["bench_archive.py"]),
