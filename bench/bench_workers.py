@@ -11,13 +11,21 @@ For each worker count, on a fresh database and a fresh ``benthic serve --no-work
    (a visit's job: footprints, coverage, links to the site's other visit, seafloor model);
 2. N ``benthic worker`` processes are started together; the bench waits for every job to finish;
 3. jobs/s = jobs / (last ``finished_at`` − first ``started_at``), from the job records (database
-   clock), so process start-up and the POSTs are not counted. The job records also give the
-   largest number of jobs running at once, across sites and within one site.
+   clock), so the POSTs are not counted. The job records also give the largest number of jobs
+   running at once, across sites and within one site.
+
+Two starts are measured. **ready** (the target's figure): the bench holds an EXCLUSIVE lock on
+``procrastinate_jobs`` while the workers start, so none can fetch a job; when all N have
+registered with procrastinate (start-up done), it commits and every worker fetches at once.
+**cold**: the queue is open from the start, so the worker that is up first runs jobs while the
+other still imports and loads its kernels (~2.5 s of CPU), and their start-ups' spread (0.1-0.3 s
+measured) counts in the makespan. Start-up is a cost of a restart, not of jobs/s, so the target is
+read on ``ready``; ``cold`` is printed beside it.
 
 The simulated sites are the same in every run; the runs alternate (1, 2, 2, 1) so that a
 change of the machine's other load hits both counts alike. Other processes' CPU is reported.
 
-    .venv/bin/python bench/bench_workers.py [--sites 8] [--views 2500] [--repeat 2]
+    .venv/bin/python bench/bench_workers.py [--sites 8] [--views 2500] [--repeat 2] [--start ready,cold]
 """
 
 from __future__ import annotations
@@ -113,7 +121,8 @@ def max_overlap(intervals: list[tuple[datetime, datetime]]) -> int:
     return best
 
 
-def run(sites: list[SimulatedSite], n_workers: int, tmp: Path) -> dict[str, float]:
+def run(sites: list[SimulatedSite], n_workers: int, tmp: Path, *, gate: bool) -> dict[str, float]:
+    """One run; with ``gate`` the queue opens only when all ``n_workers`` are up (see the module)."""
     url = fresh_database("bench_workers")
     data_dir = str(tmp / f"data-{n_workers}")
     eng = create_engine(url)
@@ -134,6 +143,9 @@ def run(sites: list[SimulatedSite], n_workers: int, tmp: Path) -> dict[str, floa
         post_s = time.perf_counter() - t0
         pg = postgres_processes(url)
         server = [p for p in psutil.Process().children() if "serve" in " ".join(p.cmdline())]
+        closed = eng.connect()
+        if gate:  # no worker fetches a job (procrastinate's fetch updates the table) until commit
+            closed.execute(text("LOCK TABLE procrastinate_jobs IN EXCLUSIVE MODE"))
         workers = [start_worker(url, data_dir, tmp / f"worker-{n_workers}-{i}.log") for i in range(n_workers)]
         procs = [psutil.Process(w.pid) for w in workers]
         try:
@@ -141,6 +153,8 @@ def run(sites: list[SimulatedSite], n_workers: int, tmp: Path) -> dict[str, floa
             busy0, pg0, api0 = machine_busy_seconds(), cpu_seconds(pg), cpu_seconds(server)
             worker_cpu = 0.0
             startup_cpu = registered(url, n_workers, procs)
+            closed.commit()
+            closed.close()
             for job_id in job_ids:
                 api.wait_job(job_id, poll_s=0.2, timeout_s=900)
                 worker_cpu = max(worker_cpu, cpu_seconds(procs))
@@ -148,6 +162,7 @@ def run(sites: list[SimulatedSite], n_workers: int, tmp: Path) -> dict[str, floa
             busy = machine_busy_seconds() - busy0
             pg_cpu, api_cpu = cpu_seconds(pg) - pg0, cpu_seconds(server) - api0
         finally:
+            closed.close()
             stop_processes(workers)
     with eng.connect() as conn:
         rows = conn.execute(
@@ -182,6 +197,20 @@ def run(sites: list[SimulatedSite], n_workers: int, tmp: Path) -> dict[str, floa
     }
 
 
+def report_run(n: int, r: dict[str, float]) -> None:
+    print(
+        f"  {n} worker process{'es' if n > 1 else ''}: {r['jobs']} jobs in {r['makespan_s']:.2f} s "
+        f"(first start → last finish) = {r['jobs_per_s']:.2f} jobs/s; mean job {r['mean_job_s']:.2f} s; "
+        f"at most {r['max_parallel']} jobs at once, {r['max_parallel_one_site']} of one site"
+    )
+    print(
+        f"    CPU while draining ({r['wall_s']:.1f} s): workers {r['worker_cpu_s']:.1f} s "
+        f"(incl. start-up), PostgreSQL {r['postgres_cpu_s']:.1f} s, API {r['api_cpu_s']:.1f} s; "
+        f"other processes on the machine: {r['other_cores']:.2f} cores on average; per job: "
+        f"worker {r['worker_cpu_per_job_s']:.2f} s, PostgreSQL {r['postgres_cpu_per_job_s']:.2f} s"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sites", type=int, default=8)
@@ -189,45 +218,46 @@ def main() -> None:
     ap.add_argument(
         "--repeat", type=int, default=2, help="runs of each worker count, in the order 1, 2, 2, 1, ..."
     )
+    ap.add_argument(
+        "--start",
+        default="ready,cold",
+        help="ready: the queue opens when every worker is up (the target); cold: open from the start",
+    )
     args = ap.parse_args()
+    starts = [s.strip() for s in args.start.split(",") if s.strip()]
+    if not starts or any(s not in ("ready", "cold") for s in starts):
+        ap.error(f"--start takes ready and/or cold, comma-separated, not {args.start!r}")
     print(f"machine: {machine()}")
     sites = simulate(args.sites, args.views)
     print(f"{args.sites} sites × 2 visits × {args.views} views: {2 * args.sites} linking jobs per run")
     order = [n for i in range(args.repeat) for n in ((1, 2) if i % 2 == 0 else (2, 1))]
-    results: dict[int, list[dict[str, float]]] = {1: [], 2: []}
+    every: list[dict[str, float]] = []
+    summary: list[str] = []
     with tempfile.TemporaryDirectory(prefix="bench-workers-") as tmp:
-        for n in order:
-            r = run(sites, n, Path(tmp))
-            results[n].append(r)
+        for start in starts:
             print(
-                f"{n} worker process{'es' if n > 1 else ''}: {r['jobs']} jobs in {r['makespan_s']:.2f} s "
-                f"(first start → last finish) = {r['jobs_per_s']:.2f} jobs/s; mean job {r['mean_job_s']:.2f} s; "
-                f"at most {r['max_parallel']} jobs at once, {r['max_parallel_one_site']} of one site"
+                f"\n{start} start ({'queue opened when all workers are up' if start == 'ready' else 'queue open while workers start'}):"
             )
-            print(
-                f"  CPU while draining ({r['wall_s']:.1f} s): workers {r['worker_cpu_s']:.1f} s "
-                f"(incl. start-up), PostgreSQL {r['postgres_cpu_s']:.1f} s, API {r['api_cpu_s']:.1f} s; "
-                f"other processes on the machine: {r['other_cores']:.2f} cores on average; per job: "
-                f"worker {r['worker_cpu_per_job_s']:.2f} s, PostgreSQL {r['postgres_cpu_per_job_s']:.2f} s"
+            results: dict[int, list[dict[str, float]]] = {1: [], 2: []}
+            for n in order:
+                r = run(sites, n, Path(tmp), gate=start == "ready")
+                results[n].append(r)
+                every.append(r)
+                report_run(n, r)
+            best = {n: max(r["jobs_per_s"] for r in rs) for n, rs in results.items()}
+            median = {n: statistics.median(r["jobs_per_s"] for r in rs) for n, rs in results.items()}
+            target = " (target ≥ 1.7×)" if start == "ready" else " (start-up spread included)"
+            summary.append(
+                f"{start:>5} start, jobs/s best of {args.repeat}: 1 worker {best[1]:.2f}, 2 workers "
+                f"{best[2]:.2f}: ratio {best[2] / best[1]:.2f}×{target}; median ratio "
+                f"{median[2] / median[1]:.2f}×"
             )
-    best = {n: max(r["jobs_per_s"] for r in rs) for n, rs in results.items()}
-    median = {n: statistics.median(r["jobs_per_s"] for r in rs) for n, rs in results.items()}
-    print(
-        f"\njobs/s, best of {args.repeat}: 1 worker {best[1]:.2f}, 2 workers {best[2]:.2f}: "
-        f"ratio {best[2] / best[1]:.2f}× (target ≥ 1.7×)"
-    )
-    print(
-        f"jobs/s, median of {args.repeat}: 1 worker {median[1]:.2f}, 2 workers {median[2]:.2f}: "
-        f"ratio {median[2] / median[1]:.2f}×"
-    )
-    every = [r for rs in results.values() for r in rs]
+    print()
+    for line in summary:
+        print(line)
     print(
         "jobs of one site never overlapped; "
-        + (
-            "jobs of different sites did"
-            if any(r["max_parallel"] > 1 for r in results[2])
-            else "NO PARALLEL JOBS"
-        )
+        + ("jobs of different sites did" if any(r["max_parallel"] > 1 for r in every) else "NO PARALLEL JOBS")
         if all(r["max_parallel_one_site"] == 1 for r in every)
         else "JOBS OF ONE SITE OVERLAPPED"
     )
