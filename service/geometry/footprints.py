@@ -26,6 +26,7 @@ from service.geometry.camera_model import (
     rotation_local_from_vehicle,
 )
 from service.geometry.geodesy import LocalFrame
+from service.geometry.quads import strictly_convex
 
 
 @dataclass
@@ -136,11 +137,14 @@ def check_footprints(corners_lonlat: np.ndarray, views: ViewTable) -> None:
     if not finite.all():
         i = int(np.flatnonzero(~finite)[0])
         raise ViewInputError("footprint corners are not finite", field="footprint", **views.where(i))
-    polys = shapely.polygons(corners_lonlat)
-    valid = shapely.is_valid(polys) & (np.abs(signed_area(corners_lonlat)) > 0)
+    valid = strictly_convex(corners_lonlat)  # valid beyond doubt; GEOS checks only the rest
+    rest = np.flatnonzero(~valid)
+    if rest.size:
+        polys = shapely.polygons(corners_lonlat[rest])
+        valid[rest] = shapely.is_valid(polys) & (np.abs(signed_area(corners_lonlat[rest])) > 0)
     if not valid.all():
         i = int(np.flatnonzero(~valid)[0])
-        reason = shapely.is_valid_reason(polys[i])
+        reason = shapely.is_valid_reason(shapely.polygons(corners_lonlat[i]))
         raise ViewInputError(
             f"footprint is degenerate ({reason}); check attitude, extrinsics and corner_ranges",
             field="corner_ranges",

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from service.geometry.quads import strictly_convex
+
 
 @dataclass
 class VisitPairStats:
@@ -38,7 +40,11 @@ def coverage(corners_ne: np.ndarray) -> shapely.Geometry:
     """Union of footprints given as (N, 4, 2) metric corners."""
     if len(corners_ne) == 0:
         return shapely.Polygon()
-    return shapely.union_all(shapely.make_valid(shapely.polygons(corners_ne)))
+    polys = shapely.polygons(corners_ne)
+    repair = ~strictly_convex(corners_ne)  # only those can be invalid (service/geometry/quads.py)
+    if repair.any():
+        polys[repair] = shapely.make_valid(polys[repair])
+    return shapely.union_all(polys)
 
 
 @dataclass
