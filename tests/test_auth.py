@@ -420,3 +420,46 @@ def test_database_dump_holds_no_plaintext_key(
     for k in keys:
         assert key_digest(k) in content and k[:12] in content  # the rows are in the dump ...
         assert k not in content and k[12:] not in content  # ... but not the key, nor its secret part
+
+
+def test_last_used_is_written_once_a_minute_and_other_requests_write_nothing(db_url: str) -> None:
+    from sqlalchemy import create_engine, event
+
+    from service.pipelines.api_keys import LAST_USED_RESOLUTION_S, authenticate
+
+    key = make_key(db_url, "read", name="once-a-minute")
+    engine = create_engine(db_url)
+    statements: list[str] = []
+    event.listen(engine, "before_cursor_execute", lambda *a: statements.append(a[2]))
+
+    def last_used() -> object:
+        with engine.connect() as conn:
+            return conn.execute(
+                text("SELECT last_used_at FROM api_keys WHERE name = 'once-a-minute'")
+            ).scalar_one()
+
+    try:
+        assert last_used() is None
+        assert authenticate(engine, key).name == "once-a-minute"
+        first = last_used()
+        assert first is not None
+        assert any(s.lstrip().startswith("UPDATE api_keys") for s in statements)
+        statements.clear()
+        authenticate(engine, key)  # within the minute: read only
+        assert last_used() == first
+        assert not any("UPDATE" in s for s in statements), statements
+        with engine.begin() as conn:  # as if the last use were two minutes ago
+            conn.execute(
+                text(
+                    "UPDATE api_keys SET last_used_at = now() - make_interval(secs => :s) "
+                    "WHERE name = 'once-a-minute'"
+                ),
+                {"s": 2 * LAST_USED_RESOLUTION_S},
+            )
+        stale = last_used()
+        statements.clear()
+        authenticate(engine, key)
+        assert last_used() > stale  # type: ignore[operator]
+        assert any(s.lstrip().startswith("UPDATE api_keys") for s in statements)
+    finally:
+        engine.dispose()

@@ -25,11 +25,13 @@ def _key(row: Row[Any]) -> ApiKey:
 
 @dataclass(frozen=True)
 class StoredKey:
-    """What authentication needs of a row: its id, digest and whether it still holds."""
+    """What authentication needs of a row: its id, digest, whether it still holds and whether its
+    ``last_used_at`` is recent enough to be left as it is."""
 
     id: int
     key_sha256: str
     key: ApiKey
+    used_recently: bool
 
 
 def insert_key(
@@ -57,11 +59,18 @@ def list_keys(conn: Connection) -> list[ApiKey]:
     return [_key(r) for r in conn.execute(text(f"SELECT {_COLUMNS} FROM api_keys ORDER BY name")).all()]
 
 
-def keys_with_prefix(conn: Connection, prefix: str) -> list[StoredKey]:
+def keys_with_prefix(conn: Connection, prefix: str, min_interval_s: float) -> list[StoredKey]:
+    """The keys whose prefix is ``prefix``; ``used_recently``: last used less than
+    ``min_interval_s`` ago by the database's clock (:func:`mark_used` would change nothing)."""
     rows = conn.execute(
-        text(f"SELECT id, key_sha256, {_COLUMNS} FROM api_keys WHERE prefix = :p"), {"p": prefix}
+        text(
+            f"SELECT id, key_sha256, {_COLUMNS}, "
+            "coalesce(last_used_at >= now() - make_interval(secs => :s), false) AS used_recently "
+            "FROM api_keys WHERE prefix = :p"
+        ),
+        {"p": prefix, "s": min_interval_s},
     ).all()
-    return [StoredKey(r.id, r.key_sha256, _key(r)) for r in rows]
+    return [StoredKey(r.id, r.key_sha256, _key(r), r.used_recently) for r in rows]
 
 
 def mark_used(conn: Connection, key_id: int, min_interval_s: float) -> None:

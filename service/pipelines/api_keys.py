@@ -82,15 +82,16 @@ def authenticate(engine: Engine, presented: str) -> Principal:
         raise Unauthorized("the API key is not valid")
     digest = key_digest(presented)
     with engine.connect() as conn:
-        rows = key_store.keys_with_prefix(conn, presented[:PREFIX_CHARS])
+        rows = key_store.keys_with_prefix(conn, presented[:PREFIX_CHARS], LAST_USED_RESOLUTION_S)
     match = next((r for r in rows if hmac.compare_digest(r.key_sha256, digest)), None)
     if match is None:
         raise Unauthorized("the API key is not valid")
     key = match.key
     if key.revoked_at is not None:
         raise Unauthorized(f"the API key {key.name!r} was revoked")
-    with engine.begin() as conn:
-        key_store.mark_used(conn, match.id, LAST_USED_RESOLUTION_S)
+    if not match.used_recently:  # most requests: no write transaction at all
+        with engine.begin() as conn:
+            key_store.mark_used(conn, match.id, LAST_USED_RESOLUTION_S)
     return Principal(key.name, key.scope, None if key.site_ids is None else frozenset(key.site_ids))
 
 
