@@ -149,7 +149,7 @@ def bytes_column(encoded: Sequence[bytes | None]) -> BinaryColumn:
     return BinaryColumn(np.frombuffer(data, dtype=np.uint8), lengths)
 
 
-def encode_tuples(columns: Sequence[BinaryColumn]) -> bytes:
+def encode_tuples(columns: Sequence[BinaryColumn]) -> memoryview:
     """The tuples (no signature, no trailer) of the rows formed by the aligned ``columns``."""
     n = len(columns[0])
     widths = np.stack([c.lengths for c in columns], axis=1)  # (n, F)
@@ -168,7 +168,7 @@ def encode_tuples(columns: Sequence[BinaryColumn]) -> bytes:
         source_start = np.concatenate([[0], np.cumsum(col.lengths)[:-1]]).astype(np.int64)
         shift = np.repeat(field_start[:, f] - source_start, col.lengths)
         out[shift + np.arange(col.data.size)] = col.data
-    return out.tobytes()
+    return memoryview(out)  # no copy: the COPY reads it from here
 
 
 def copy_binary(conn: Connection, table: str, names: Sequence[str], columns: Sequence[BinaryColumn]) -> int:
@@ -211,20 +211,30 @@ def copy_fixed_width(conn: Connection, table: str, columns: Sequence[tuple[str, 
     for i, (_, kind, values) in enumerate(columns):
         rec[f"len{i}"] = _FIXED_TYPES[kind][1]
         rec[f"v{i}"] = values
-    copy_encoded(conn, table, [name for name, _, _ in columns], [rec.tobytes()])
+    copy_encoded(conn, table, [name for name, _, _ in columns], [record_bytes(rec)])
     return n
 
 
-def copy_encoded(conn: Connection, table: str, names: Sequence[str], bodies: Sequence[bytes]) -> None:
+def record_bytes(rec: np.ndarray) -> memoryview:
+    """The bytes of a packed record array, without a copy (``tobytes`` would copy them once
+    more, into fresh pages, before the COPY copies them into the socket)."""
+    return memoryview(np.ascontiguousarray(rec).view(np.uint8))
+
+
+def copy_encoded(
+    conn: Connection, table: str, names: Sequence[str], bodies: Sequence[bytes | memoryview]
+) -> None:
     """COPY rows already in PostgreSQL's binary tuple form (``bodies`` back to back) into
-    ``table(names)``, with the signature and trailer around them; sent in 8 MiB writes."""
+    ``table(names)``, with the signature and trailer around them; sent in 8 MiB writes, each a
+    view of the body, not a copy."""
     pg = driver_connection(conn)
     with pg.cursor() as cur, cur.copy(f"COPY {table} ({', '.join(names)}) FROM STDIN (FORMAT BINARY)") as cp:
         cp.write(SIGNATURE)
         step = 8 << 20
         for data in bodies:
-            for start in range(0, len(data), step):
-                cp.write(data[start : start + step])
+            view = memoryview(data)
+            for start in range(0, view.nbytes, step):
+                cp.write(view[start : start + step])
         cp.write(TRAILER)
 
 

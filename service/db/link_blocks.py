@@ -22,7 +22,7 @@ import numpy as np
 from sqlalchemy import Connection, text
 
 from service.db.copy import driver_connection
-from service.db.copy_binary import ARRAY_ELEMENTS, array_elements, copy_encoded
+from service.db.copy_binary import ARRAY_ELEMENTS, array_elements, copy_encoded, record_bytes
 
 BLOCK_LINKS = 360  # tuple header 24 + columns 64 + 4 array headers 96 + 22·360 = 8,104 ≤ 8,160
 A_SPAN = 2**15 - 1  # view_a - view_a0 fits int2
@@ -79,7 +79,7 @@ def _row_dtype(n: int) -> np.dtype:  # type: ignore[type-arg]
     return np.dtype(fields)  # type: ignore[arg-type]
 
 
-def _encode(rows: dict[str, np.ndarray], arrays: dict[str, np.ndarray], n: int) -> bytes:
+def _encode(rows: dict[str, np.ndarray], arrays: dict[str, np.ndarray], n: int) -> memoryview:
     """Blocks of exactly ``n`` links each (``arrays`` are (blocks, n)) as COPY BINARY tuples."""
     m = len(rows["block"])
     rec = np.empty(m, dtype=_row_dtype(n))
@@ -93,7 +93,7 @@ def _encode(rows: dict[str, np.ndarray], arrays: dict[str, np.ndarray], n: int) 
         rec[f"{name}_head"] = (1, 0, oid, n, 1)
         rec[name]["len"] = size
         rec[name]["v"] = arrays[name]
-    return rec.tobytes()
+    return record_bytes(rec)
 
 
 def encode_blocks(
@@ -104,7 +104,7 @@ def encode_blocks(
     view_b: np.ndarray,
     iou: np.ndarray,
     distance_m: np.ndarray,
-) -> tuple[int, list[bytes]]:
+) -> tuple[int, list[memoryview]]:
     """A pair's links (sorted by view_a, view_b) as COPY BINARY tuples of ``link_blocks``: the
     number of blocks and the bodies, one per block length.
 
