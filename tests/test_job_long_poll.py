@@ -206,3 +206,77 @@ def test_a_waiter_that_comes_while_the_poller_stops_gets_a_new_one(
 
     first, second = asyncio.run(scenario())
     assert first < 20 and second < 20  # both woken by a look, not by the end of the hold
+
+
+def _new_job(db_url: str) -> int:
+    from service.db.jobs import create_job
+
+    eng = create_engine(db_url)
+    with eng.begin() as conn:
+        job_id = create_job(conn, "test-notify", site_id=None, visit_id=None)
+    eng.dispose()
+    return job_id
+
+
+def test_jobs_notify_changes_of_status_progress_message_and_deletion_not_heartbeats(db_url: str) -> None:
+    from service.api.job_watch import CHANNEL
+
+    job_id = _new_job(db_url)
+    listener = psycopg.connect(db_url.replace("postgresql+psycopg://", "postgresql://"), autocommit=True)
+    writer = psycopg.connect(db_url.replace("postgresql+psycopg://", "postgresql://"), autocommit=True)
+    try:
+        listener.execute(f"LISTEN {CHANNEL}")
+
+        def heard() -> list[str]:
+            return [n.payload for n in listener.notifies(timeout=0.3)]
+
+        for change, expected in (
+            ("heartbeat_at = now()", []),  # a heartbeat changes nothing a waiter sees
+            ("progress = 0.5", [str(job_id)]),
+            ("progress = 0.5", []),  # the same value again: no change
+            ("message = 'half way'", [str(job_id)]),
+            ("status = 'running'", [str(job_id)]),
+        ):
+            writer.execute(f"UPDATE jobs SET {change} WHERE id = %s", (job_id,))
+            assert heard() == expected, change
+        with writer.transaction():  # delivered at commit, not before
+            writer.execute("UPDATE jobs SET progress = 0.75 WHERE id = %s", (job_id,))
+            assert heard() == []
+        assert heard() == [str(job_id)]
+        writer.execute("DELETE FROM jobs WHERE id = %s", (job_id,))
+        assert heard() == [str(job_id)]
+    finally:
+        listener.close()
+        writer.close()
+
+
+def test_a_held_request_costs_no_statement_until_its_job_changes(db_url: str) -> None:
+    # with the safety-net re-read pushed out of the test's way, only the join's read and the
+    # notification's read may run: a poller looking every 20 ms would run ~100 statements here
+    job_id = _new_job(db_url)
+    eng = create_engine(db_url)
+
+    def progress_later() -> None:
+        time.sleep(2.0)
+        with eng.begin() as conn:
+            conn.execute(text("UPDATE jobs SET progress = 0.25 WHERE id = :id"), {"id": job_id})
+
+    async def scenario() -> tuple[float, int, int]:
+        watch = JobWatch(eng, recheck_s=3600)
+        writer = threading.Thread(target=progress_later)
+        t0 = time.monotonic()
+        writer.start()
+        await watch.until_changed(job_id, ("queued", 0.0, None), 30)
+        woke = time.monotonic() - t0
+        reads = watch.reads
+        writer.join()
+        await asyncio.sleep(0.1)
+        return woke, reads, watch.waiting
+
+    try:
+        woke, reads, waiting = asyncio.run(scenario())
+    finally:
+        eng.dispose()
+    assert 1.9 < woke < 10  # woken by the change (2 s in), not by the 30 s hold, nor before
+    assert reads == 2, reads  # the join's read, then the notified job's read
+    assert waiting == 0
