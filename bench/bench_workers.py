@@ -143,9 +143,9 @@ def run(sites: list[SimulatedSite], n_workers: int, tmp: Path, *, gate: bool) ->
         post_s = time.perf_counter() - t0
         pg = postgres_processes(url)
         server = [p for p in psutil.Process().children() if "serve" in " ".join(p.cmdline())]
-        closed = eng.connect()
+        queue_lock = eng.connect()
         if gate:  # no worker fetches a job (procrastinate's fetch updates the table) until commit
-            closed.execute(text("LOCK TABLE procrastinate_jobs IN EXCLUSIVE MODE"))
+            queue_lock.execute(text("LOCK TABLE procrastinate_jobs IN EXCLUSIVE MODE"))
         workers = [start_worker(url, data_dir, tmp / f"worker-{n_workers}-{i}.log") for i in range(n_workers)]
         procs = [psutil.Process(w.pid) for w in workers]
         try:
@@ -153,8 +153,7 @@ def run(sites: list[SimulatedSite], n_workers: int, tmp: Path, *, gate: bool) ->
             busy0, pg0, api0 = machine_busy_seconds(), cpu_seconds(pg), cpu_seconds(server)
             worker_cpu = 0.0
             startup_cpu = registered(url, n_workers, procs)
-            closed.commit()
-            closed.close()
+            queue_lock.commit()  # the queue opens: every worker fetches at once
             for job_id in job_ids:
                 api.wait_job(job_id, poll_s=0.2, timeout_s=900)
                 worker_cpu = max(worker_cpu, cpu_seconds(procs))
@@ -162,7 +161,7 @@ def run(sites: list[SimulatedSite], n_workers: int, tmp: Path, *, gate: bool) ->
             busy = machine_busy_seconds() - busy0
             pg_cpu, api_cpu = cpu_seconds(pg) - pg0, cpu_seconds(server) - api0
         finally:
-            closed.close()
+            queue_lock.close()
             stop_processes(workers)
     with eng.connect() as conn:
         rows = conn.execute(

@@ -41,7 +41,7 @@ class JobWatch:
         self._recheck_s = recheck_s
         self._waiting: dict[int, list[tuple[JobState, asyncio.Future[None]]]] = {}
         self._unread: set[int] = set()  # jobs of requests that joined since the last read
-        self._poller: asyncio.Task[None] | None = None
+        self._listener: asyncio.Task[None] | None = None
         self._closing = False
         self.reads = 0  # statements the listener ran (for the tests)
         self._joined: Callable[[], None] | None = None  # wakes the idle listener
@@ -70,8 +70,8 @@ class JobWatch:
         entry = (seen, woken)
         self._waiting.setdefault(job_id, []).append(entry)
         self._unread.add(job_id)
-        if self._poller is None or self._poller.done():  # _poll clears it as it decides to stop
-            self._poller = asyncio.create_task(self._poll())
+        if self._listener is None or self._listener.done():  # _listen clears it as it decides to stop
+            self._listener = asyncio.create_task(self._listen())
         elif self._joined is not None:  # the listener is idle: it reads this job now
             self._joined()
         try:
@@ -92,16 +92,15 @@ class JobWatch:
                 if not woken.done() and (states is None or states.get(job_id) != seen):
                     woken.set_result(None)
 
-    async def _poll(self) -> None:
+    async def _listen(self) -> None:
         conn: psycopg.AsyncConnection | None = None
         loop = self._loop = asyncio.get_running_loop()
         next_recheck = 0.0
         try:
             while True:
-                if (
-                    not self._waiting
-                ):  # no await between this look and the reset: a new waiter starts a new listener
-                    self._poller = None
+                # no await between this look and the reset: a new waiter starts a new listener
+                if not self._waiting:
+                    self._listener = None
                     return
                 if self._closing:
                     self._wake(list(self._waiting), None)

@@ -11,6 +11,10 @@ between the edges above 1e-12), far above the rounding error of the product (~1e
 a quad passed by :func:`strictly_convex` is strictly convex in exact arithmetic too. Anything else
 (non-convex, self-intersecting, degenerate, nearly so, or with a non-finite corner) is left to
 GEOS. See docs/architecture.md, "Footprints".
+
+The IoU kernel (``service/geometry/polygon_iou.py``, ``_quad_info``) classifies quads by the same
+turns, with no tolerance: there a nearly degenerate convex quad is still clipped exactly, while
+here only a validity check is skipped, so the doubt goes to GEOS.
 """
 
 from __future__ import annotations
@@ -37,4 +41,4 @@ def strictly_convex(corners: np.ndarray) -> np.ndarray:
         )
         left = (turn > bound).all(axis=1)
         right = (turn < -bound).all(axis=1)
-    return (left | right) & np.isfinite(c).all(axis=(1, 2)) & np.isfinite(bound).all(axis=1)
+    return (left | right) & np.isfinite(c).all(axis=(1, 2))  # an inf or NaN turn passes neither test
