@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from service.geometry.quad_union import union_of_convex_quads
 from service.geometry.quads import strictly_convex
 
 
@@ -37,14 +38,22 @@ class VisitPairStats:
 
 
 def coverage(corners_ne: np.ndarray) -> shapely.Geometry:
-    """Union of footprints given as (N, 4, 2) metric corners."""
+    """Union of footprints given as (N, 4, 2) metric corners.
+
+    The strictly convex ones (all but degenerate footprints) go through the edge-piece union of
+    :mod:`service.geometry.quad_union`, ~8× faster than GEOS' cascaded union on the simulated
+    dataset's visits (``bench/bench_coverage_union.py``); the rest are repaired and joined with
+    GEOS, which also takes over when that union declines (docs/architecture.md, "Coverage")."""
     if len(corners_ne) == 0:
         return shapely.Polygon()
-    polys = shapely.polygons(corners_ne)
-    repair = ~strictly_convex(corners_ne)  # only those can be invalid (service/geometry/quads.py)
-    if repair.any():
-        polys[repair] = shapely.make_valid(polys[repair])
-    return shapely.union_all(polys)
+    convex = strictly_convex(corners_ne)  # only the others can be invalid (service/geometry/quads.py)
+    others = shapely.make_valid(shapely.polygons(corners_ne[~convex]))
+    fast = union_of_convex_quads(corners_ne[convex]) if convex.any() else None
+    if fast is None:
+        polys = shapely.polygons(corners_ne)
+        polys[~convex] = others
+        return shapely.union_all(polys)
+    return shapely.union_all([fast, *others]) if len(others) else fast
 
 
 @dataclass

@@ -31,17 +31,19 @@ from service.db.sites import (
 )
 from service.db.views import load_views
 from service.domain.jobs import Progress, SubmittedJob
-from service.geometry import polygon_iou, seafloor
+from service.geometry import polygon_iou, quad_union, seafloor
 from service.geometry.footprints import footprints_for_views
 from service.pipelines.seafloor import rebuild_or_leave_to_next
 from service.settings import Settings
 
 
 def warm_up() -> None:
-    """Load the numba kernels of the linking job (the IoU clipper, the seafloor gridding) into this
-    process. ``benthic serve`` and ``benthic worker`` call it at start-up, before they serve or take
-    a job, so the first job does not spend ~0.75 s loading them from numba's cache."""
+    """Load the numba kernels of the linking job (the IoU clipper, the coverage union, the seafloor
+    gridding) into this process. ``benthic serve`` and ``benthic worker`` call it at start-up,
+    before they serve or take a job, so the first job does not spend ~0.75 s loading them from
+    numba's cache."""
     polygon_iou.warm_up()
+    quad_union.warm_up()
     seafloor.warm_up()
 
 
