@@ -10,6 +10,10 @@ HERE = Path(__file__).resolve().parent
 BENCHES = [
     ("IoU kernel vs Shapely", ["bench_iou_kernel.py"]),
     ("linking a paper-size pair vs naive PostGIS and Shapely", ["bench_linking.py"]),
+    (
+        "coverage of the dataset's visits vs shapely.union_all and PostGIS ST_Union",
+        ["bench_coverage_union.py"],
+    ),
     ("a paper-size pair end to end through a fresh server vs naive PostGIS", ["bench_end_to_end.py"]),
     ("whole simulated dataset through the API", ["bench_dataset.py"]),
     (
