@@ -71,9 +71,8 @@ def test_a_ring_of_quads_keeps_its_hole() -> None:
     u = union_of_convex_quads(bars)
     ref = shapely.union_all(shapely.polygons(bars))
     assert ref.area == 8.0 and len(ref.interiors) == 1
-    if u is not None:  # exact shared corners and collinear edges may send it to GEOS
-        assert_same_as_geos(bars, u)
-        assert len(u.interiors) == 1
+    assert_same_as_geos(bars, u)  # exact shared corners and collinear edges: the tie rule, no fallback
+    assert u is not None and len(u.interiors) == 1
 
 
 def test_a_rotated_ring_keeps_its_hole_exactly() -> None:
@@ -96,17 +95,14 @@ def test_repeated_footprints_count_once() -> None:
 def test_a_tiling_of_squares_sharing_edges() -> None:
     corners = np.stack([square(x, y) for x in range(5) for y in range(4)])
     u = union_of_convex_quads(corners)
-    if u is not None:
-        assert_same_as_geos(corners, u)
-        assert u.area == 20.0
+    assert_same_as_geos(corners, u)
+    assert u is not None and u.area == 20.0 and u.geom_type == "Polygon" and len(u.interiors) == 0
 
 
 def test_squares_on_a_coarse_grid_with_exact_collinear_edges() -> None:
     rng = np.random.default_rng(3)
     corners = np.stack([square(*rng.integers(0, 10, 2), side=float(rng.integers(1, 4))) for _ in range(60)])
-    u = union_of_convex_quads(corners)
-    if u is not None:
-        assert_same_as_geos(corners, u)
+    assert_same_as_geos(corners, union_of_convex_quads(corners))
 
 
 @pytest.mark.parametrize("seed", range(12))
@@ -162,3 +158,16 @@ def test_coverage_uses_it_and_keeps_non_convex_footprints() -> None:
     ref = shapely.union_all(shapely.make_valid(polys))
     assert got.area == pytest.approx(ref.area, rel=1e-12)
     assert shapely.symmetric_difference(got, ref).area < 1e-9
+
+
+def test_coverage_falls_back_to_geos_on_near_copies() -> None:
+    """Copies nudged by 1e-13 m cross each other within rounding: the edge pieces do not close,
+    the fast union declines, and coverage() gives GEOS' union."""
+    rng = np.random.default_rng(5)
+    base = np.stack([rotated(*rng.uniform(0, 6, 2), 2.0, 1.5, rng.uniform(0, np.pi)) for _ in range(8)])
+    corners = np.concatenate([base, base + 1e-13 * rng.standard_normal(base.shape)])
+    assert union_of_convex_quads(corners) is None  # so this test exercises the fallback
+    got = coverage(corners)
+    ref = shapely.union_all(shapely.polygons(corners))
+    assert got.is_valid and got.area == pytest.approx(ref.area, rel=1e-12)
+    assert shapely.symmetric_difference(got, ref).area < 1e-12 * ref.area
