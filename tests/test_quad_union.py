@@ -92,6 +92,16 @@ def test_repeated_footprints_count_once() -> None:
     assert_same_as_geos(corners, u)
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_repeated_footprints_among_crossing_ones_need_no_fallback(seed: int) -> None:
+    """Where an edge enters two exact copies at once, its piece must end at the keeper's (lower
+    index) meeting point, the one the keeper's own piece ends at; else the rings do not close."""
+    rng = np.random.default_rng(seed)
+    base = [rotated(*rng.uniform(0, 4, 2), *rng.uniform(0.5, 3, 2), rng.uniform(0, np.pi)) for _ in range(6)]
+    corners = np.stack([*base, base[0], base[2], base[0]])
+    assert_same_as_geos(corners, union_of_convex_quads(corners))
+
+
 def test_a_tiling_of_squares_sharing_edges() -> None:
     corners = np.stack([square(x, y) for x in range(5) for y in range(4)])
     u = union_of_convex_quads(corners)

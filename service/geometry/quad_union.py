@@ -22,7 +22,8 @@ then lets GEOS build the area from them.
    edge's own corners (its exact doubles) or where it enters another quad, at the meeting point of
    the two edges' lines. That point is computed once for the two edges, always with the lower edge
    index first, so the two pieces that meet there (one on each edge) end at bitwise the same
-   coordinates.
+   coordinates. Where an edge enters exact copies of a quad at once, the piece ends at the lowest
+   copy's edge, the copy whose own edge is kept.
 4. **Check, then build.** The pieces of a correct boundary form closed rings: every end point is
    shared by an even number of pieces, and GEOS' polygonizer finds no dangles, cuts or invalid
    rings among them. Each face it finds is then classified by the pieces themselves: a piece
@@ -280,6 +281,10 @@ def _pieces(
                     a = 1.0
                     pa = -1
                 if a > t_at:  # an uncovered piece [t_at, a]
+                    for s2 in range(s + 1, m):  # ties at a: the lowest edge, an exact copy's keeper
+                        if lo[order[s2]] != a:
+                            break
+                        pa = min(pa, plo[order[s2]])
                     if m_out == cap:
                         cap *= 2
                         grown = np.empty((cap, 2, 2))
@@ -303,6 +308,8 @@ def _pieces(
                 if s < m and hi[order[s]] > t_at:
                     t_at = hi[order[s]]
                     p_at = phi[order[s]]
+                elif s < m and hi[order[s]] == t_at and 0 <= phi[order[s]] < p_at:
+                    p_at = phi[order[s]]  # ties, as above
                 if t_at >= 1.0:
                     break
     return out[:m_out]
