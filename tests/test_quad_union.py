@@ -181,3 +181,12 @@ def test_coverage_falls_back_to_geos_on_near_copies() -> None:
     ref = shapely.union_all(shapely.polygons(corners))
     assert got.is_valid and got.area == pytest.approx(ref.area, rel=1e-12)
     assert shapely.symmetric_difference(got, ref).area < 1e-12 * ref.area
+
+
+def test_footprints_far_apart_on_a_line_keep_the_grid_small() -> None:
+    """Footprints 10,000 km apart: the cap on grid cells coarsens the grid (6,049 cells → 757), and
+    the union stays exact."""
+    corners = np.stack(
+        [rotated(0, 0, 2, 1.5, 0.2), rotated(1e7, 1.0, 2, 1.5, 0.3), rotated(1e7 + 1, 1.5, 2, 1.5, 0.1)]
+    )
+    assert_same_as_geos(corners, union_of_convex_quads(corners))

@@ -338,6 +338,9 @@ def union_of_convex_quads(corners: np.ndarray) -> shapely.Geometry | None:
     side = float(np.median(np.maximum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1])))
     side = max(side, np.sqrt(width * height / (_MAX_CELLS_PER_QUAD * len(c))), 1e-300)
     nx, ny = int(width / side) + 1, int(height / side) + 1
+    while nx * ny > 16 * len(c) + 1024:  # a long thin extent (a far-apart pair): bound the grid's memory
+        side *= 2.0
+        nx, ny = int(width / side) + 1, int(height / side) + 1
     cells, quads = _grid(box, x0, y0, side, nx, ny)
     pieces = _pieces(c, box, cells, quads, x0, y0, side, nx, ny)
     pieces = pieces[(pieces[:, 0] != pieces[:, 1]).any(axis=1)]  # drop zero-length pieces
