@@ -14,14 +14,14 @@ def replace_coverage(
     conn: Connection,
     site_id: int,
     visit_id: int,
-    corners_ne: np.ndarray,
+    corners_en: np.ndarray,
     frame: LocalFrame,
     altitude: np.ndarray,
     width_m: np.ndarray,
 ) -> float:
-    """Union of the visit's footprints ((N, 4, 2) north/east corners) and the visit's summary (view
+    """Union of the visit's footprints ((N, 4, 2) east/north corners, metres) and the visit's summary (view
     count, altitude and width sums) as of these footprints; stores them, returns the area (m²)."""
-    local = coverage(corners_ne)  # x = east, y = north
+    local = coverage(corners_en)  # x = east, y = north
 
     def to_wgs84(xy: np.ndarray) -> np.ndarray:
         lat, lon = frame.to_wgs84(xy[:, 1], xy[:, 0])
@@ -45,7 +45,7 @@ def replace_coverage(
             "g": shapely.to_wkb(geo),
             "w": shapely.to_wkb(local),
             "a": float(local.area),
-            "n": len(corners_ne),
+            "n": len(corners_en),
             "alt_sum": float(np.nansum(altitude)),
             "alt_n": int(np.isfinite(altitude).sum()),
             "width_sum": float(np.nansum(width_m)),

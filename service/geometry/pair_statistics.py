@@ -37,20 +37,20 @@ class VisitPairStats:
     min_iou: float
 
 
-def coverage(corners_ne: np.ndarray) -> shapely.Geometry:
-    """Union of footprints given as (N, 4, 2) metric corners.
+def coverage(corners_en: np.ndarray) -> shapely.Geometry:
+    """Union of footprints given as (N, 4, 2) metric corners, x = east, y = north.
 
     The strictly convex ones (all but degenerate footprints) go through the edge-piece union of
     :mod:`service.geometry.quad_union`, ~8× faster than GEOS' cascaded union on the simulated
     dataset's visits (``bench/bench_coverage_union.py``); the rest are repaired and joined with
     GEOS, which also takes over when that union declines (docs/architecture.md, "Coverage")."""
-    if len(corners_ne) == 0:
+    if len(corners_en) == 0:
         return shapely.Polygon()
-    convex = strictly_convex(corners_ne)  # only the others can be invalid (service/geometry/quads.py)
-    others = shapely.make_valid(shapely.polygons(corners_ne[~convex]))
-    fast = union_of_convex_quads(corners_ne[convex]) if convex.any() else None
+    convex = strictly_convex(corners_en)  # only the others can be invalid (service/geometry/quads.py)
+    others = shapely.make_valid(shapely.polygons(corners_en[~convex]))
+    fast = union_of_convex_quads(corners_en[convex]) if convex.any() else None
     if fast is None:
-        polys = shapely.polygons(corners_ne)
+        polys = shapely.polygons(corners_en)
         polys[~convex] = others
         return shapely.union_all(polys)
     return shapely.union_all([fast, *others]) if len(others) else fast
