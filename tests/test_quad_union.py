@@ -190,3 +190,30 @@ def test_footprints_far_apart_on_a_line_keep_the_grid_small() -> None:
         [rotated(0, 0, 2, 1.5, 0.2), rotated(1e7, 1.0, 2, 1.5, 0.3), rotated(1e7 + 1, 1.5, 2, 1.5, 0.1)]
     )
     assert_same_as_geos(corners, union_of_convex_quads(corners))
+
+
+def test_a_corner_touching_an_edge_from_outside_is_left_to_geos() -> None:
+    """A diamond inside an L of two bars touches each bar's inner edge at one point (a T-junction):
+    the pieces are not noded there and the polygonizer's face is invalid. The union declines, and
+    coverage() answers with GEOS (it used to raise a TopologyException)."""
+    corners = np.array(
+        [
+            [[0, 0], [6, 0], [6, 1], [0, 1]],
+            [[0, 0], [1, 0], [1, 6], [0, 6]],
+            [[3, 1], [5, 3], [3, 5], [1, 3]],
+        ],
+        float,
+    )
+    assert union_of_convex_quads(corners) is None
+    got, ref = coverage(corners), shapely.union_all(shapely.polygons(corners))
+    assert got.area == ref.area == 19.0 and shapely.symmetric_difference(got, ref).area == 0.0
+
+
+def test_many_large_quads_among_small_ones_stay_exact() -> None:
+    """Half the quads 700× the median: a grid of median-sized cells would list each in ~10^5 cells;
+    the entry cap coarsens it, and the union stays exact."""
+    rng = np.random.default_rng(0)
+    big = [rotated(*rng.uniform(0, 1000, 2), 700, 700, rng.uniform(0, 3)) for _ in range(400)]
+    small = [rotated(*rng.uniform(0, 1000, 2), 1, 1, rng.uniform(0, 3)) for _ in range(420)]
+    corners = np.stack(big + small)
+    assert_same_as_geos(corners, union_of_convex_quads(corners))

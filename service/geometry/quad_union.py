@@ -55,6 +55,8 @@ _T_SNAP = 1e-12
 
 # Grid cells: the median footprint's bounding-box side, and at most this many cells a quad.
 _MAX_CELLS_PER_QUAD = 4
+# Grid entries (a quad in each cell its box overlaps): at most this many a quad on average.
+_MAX_ENTRIES_PER_QUAD = 32
 
 
 @nb.njit(cache=True, nogil=True)
@@ -113,6 +115,13 @@ def _grid(
                 quads[fill[iy * nx + ix]] = k
                 fill[iy * nx + ix] += 1
     return count, quads
+
+
+def _entries(box: np.ndarray, x0: float, y0: float, cell: float) -> int:
+    """How many (cell, quad) entries a grid of ``cell``-sized squares from (x0, y0) would hold."""
+    ix = np.floor((box[:, 2] - x0) / cell) - np.floor((box[:, 0] - x0) / cell) + 1
+    iy = np.floor((box[:, 3] - y0) / cell) - np.floor((box[:, 1] - y0) / cell) + 1
+    return int((ix * iy).sum())
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -338,7 +347,11 @@ def union_of_convex_quads(corners: np.ndarray) -> shapely.Geometry | None:
     side = float(np.median(np.maximum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1])))
     side = max(side, np.sqrt(width * height / (_MAX_CELLS_PER_QUAD * len(c))), 1e-300)
     nx, ny = int(width / side) + 1, int(height / side) + 1
-    while nx * ny > 16 * len(c) + 1024:  # a long thin extent (a far-apart pair): bound the grid's memory
+    # Bound the grid's memory: its cells (a long thin extent, a far-apart pair) and its entries
+    # (a quad is listed in every cell its box overlaps: many quads far larger than the median)
+    while (
+        nx * ny > 16 * len(c) + 1024 or _entries(box, x0, y0, side) > _MAX_ENTRIES_PER_QUAD * len(c) + 65536
+    ):
         side *= 2.0
         nx, ny = int(width / side) + 1, int(height / side) + 1
     cells, quads = _grid(box, x0, y0, side, nx, ny)
@@ -350,10 +363,18 @@ def union_of_convex_quads(corners: np.ndarray) -> shapely.Geometry | None:
     faces, cuts, dangles, invalid = shapely.polygonize_full(lines)
     if not (shapely.is_empty(cuts) and shapely.is_empty(dangles) and shapely.is_empty(invalid)):
         return None
-    inside = _inside_faces(pieces, shapely.get_parts(faces))
+    faces = shapely.get_parts(faces)
+    # A piece's end inside another piece (a corner touching an edge from outside: a T-junction)
+    # leaves the lines unnoded there; the polygonizer then builds an invalid face
+    if not shapely.is_valid(faces).all():
+        return None
+    inside = _inside_faces(pieces, faces)
     if inside is None or not inside:
         return None
-    area = inside[0] if len(inside) == 1 else shapely.union_all(inside)
+    try:
+        area = inside[0] if len(inside) == 1 else shapely.union_all(inside)
+    except shapely.errors.GEOSException:
+        return None
     if not area.is_valid or area.geom_type not in ("Polygon", "MultiPolygon"):
         return None
     return area
@@ -377,10 +398,11 @@ def _inside_faces(pieces: np.ndarray, faces: np.ndarray) -> list[shapely.Geometr
         ring = np.asarray(face.exterior.coords)
         if not shapely.is_ccw(face.exterior):
             ring = ring[::-1]
-        along = direction.get((ring[0, 0], ring[0, 1], ring[1, 0], ring[1, 1]))
-        if along is None:
-            return None
-        if along:
+        segments = np.concatenate([ring[:-1], ring[1:]], axis=1)
+        along = {direction.get(tuple(seg)) for seg in segments.tolist()}
+        if len(along) != 1 or None in along:
+            return None  # a segment that is no piece, or a face on both sides of the union's boundary
+        if along.pop():
             inside.append(face)
     return inside
 
