@@ -24,7 +24,7 @@ test: install
 	$(BIN)/ruff format --check .
 	$(BIN)/pytest -q
 	$(BIN)/python scripts/fuzz.py --max-time 60 --delete-time 15 --seed 20261216   # the bounded CI pass of `make fuzz`: a fixed seed, so a red CI reproduces; `make fuzz` draws a new one each run
-	$(BIN)/python scripts/fuzz_quad_union.py --sets 900 --seed 20261225   # the bounded pass of the coverage union's fuzz, ~10 s
+	$(BIN)/python scripts/fuzz_quad_union.py --sets 1000 --seed 20261225   # the bounded pass of the coverage union's fuzz, ~10 s
 
 # schemathesis against the served OpenAPI document, every check, about 5 minutes; then the coverage
 # union against GEOS on 20,000 sets, about 3 minutes

@@ -1,12 +1,12 @@
 """Fuzz the coverage union (service/geometry/quad_union.py) against GEOS' union (`make fuzz`; a short
 pass with a fixed seed runs in `make test`).
 
-Sets of 2–300 strictly convex quads in nine kinds meant to break it: integer and half-integer
+Sets of 2–300 strictly convex quads in ten kinds meant to break it: integer and half-integer
 grids (exact shared edges and corners), random rotated rectangles, exact repeats, survey tracks,
-axis-aligned rectangles, tilings, copies nudged by 1e-15–1e-9 m (crossing within rounding) and
-sets at UTM-size offsets. Each set's union must be valid and agree with ``shapely.union_all`` to
+axis-aligned rectangles, tilings, copies nudged by 1e-15–1e-9 m (crossing within rounding),
+diamonds touching grid cells' edges at one point (T-junctions) and sets at UTM-size offsets. Each set's union must be valid and agree with ``shapely.union_all`` to
 a symmetric difference of 1e-9 of its area; declining (``None``, the caller then uses GEOS) is
-allowed and counted. A wrong set is saved as ``.npy`` under ``--out`` and the run fails.
+allowed and counted. A wrong set (or one that raises) is saved as ``.npy`` under ``--out`` and the run fails.
 
     .venv/bin/python scripts/fuzz_quad_union.py [--sets 9000] [--seed N]
 """
@@ -83,6 +83,19 @@ def tiling(rng: np.random.Generator, _n: int) -> list[np.ndarray]:
     ]
 
 
+def touching_diamonds(rng: np.random.Generator, n: int) -> list[np.ndarray]:
+    """Unit cells of a grid and diamonds inscribed in other cells: corners touching edges from
+    outside at their midpoints (T-junctions), exactly."""
+    cells = rng.integers(0, 8, (n, 2)).astype(float)
+    diamond = rng.random(n) < 0.4
+    return [
+        np.array([[x + 0.5, y], [x + 1, y + 0.5], [x + 0.5, y + 1], [x, y + 0.5]])
+        if d
+        else np.array([[x, y], [x + 1, y], [x + 1, y + 1], [x, y + 1]])
+        for (x, y), d in zip(cells, diamond, strict=True)
+    ]
+
+
 KINDS: dict[str, Callable[[np.random.Generator, int], list[np.ndarray]]] = {
     "integer grid": lambda rng, n: grid_boxes(rng, n, 1.0),
     "half grid": lambda rng, n: grid_boxes(rng, n, 0.5),
@@ -92,6 +105,7 @@ KINDS: dict[str, Callable[[np.random.Generator, int], list[np.ndarray]]] = {
     "axis-aligned": lambda rng, n: random_rectangles(rng, n, 15.0, angle=False),
     "tiling": tiling,
     "nudged copies": lambda rng, n: repeats(rng, n, nudge=True),
+    "T-junctions": touching_diamonds,
     "UTM offsets": lambda rng, n: [q + np.array([5e5, 5.2e6]) for q in random_rectangles(rng, n, 40.0)],
 }
 
@@ -119,7 +133,15 @@ def main() -> int:
         kind = names[i % len(names)]
         corners = np.stack(KINDS[kind](rng, int(rng.integers(2, 300))))
         tried[kind] += 1
-        ours = union_of_convex_quads(corners)
+        try:
+            ours = union_of_convex_quads(corners)
+        except Exception as exc:  # an exception is as wrong as a wrong union
+            wrong += 1
+            args.out.mkdir(parents=True, exist_ok=True)
+            path = args.out / f"seed{seed}-set{i}.npy"
+            np.save(path, corners)
+            print(f"WRONG: {kind} set {i} raised {type(exc).__name__}: {exc}; saved {path}")
+            continue
         if ours is None:
             declined[kind] += 1
             continue
