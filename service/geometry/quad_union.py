@@ -25,11 +25,13 @@ then lets GEOS build the area from them.
    coordinates. Where an edge enters exact copies of a quad at once, the piece ends at the lowest
    copy's edge, the copy whose own edge is kept.
 4. **Check, then build.** The pieces of a correct boundary form closed rings: every end point is
-   shared by an even number of pieces, and GEOS' polygonizer finds no dangles, cuts or invalid
-   rings among them. Each face it finds is then classified by the pieces themselves: a piece
-   runs counter-clockwise along its own quad, so the union lies on its left, and a face whose
-   counter-clockwise exterior runs along a piece's direction is inside the union; against it,
-   outside (a hole, or the gap between quads that touch only at corners). The inside faces'
+   shared by an even number of pieces, GEOS' polygonizer finds no dangles, cuts or invalid
+   rings among them, and every face it builds is valid (a corner touching another quad's edge
+   from outside, a T-junction, is not noded and gives an invalid face). Each face is then
+   classified by the pieces themselves: a piece runs counter-clockwise along its own quad, so
+   the union lies on its left, and a face whose counter-clockwise exterior runs along its pieces'
+   direction (every segment) is inside the union; against it, outside (a hole, or the gap
+   between quads that touch only at corners). The inside faces'
    union must be a valid polygonal geometry.
 
 Where rounding makes the pieces inconsistent (an edge through another quad's corner, within
