@@ -152,6 +152,15 @@ def _meet(c: np.ndarray, e0: int, e1: int) -> tuple[float, float]:
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
+def _end(c: np.ndarray, edge: int, other: int, x: float, y: float) -> tuple[float, float]:
+    """A piece's end: the edge's own corner (x, y) when no other edge bounds it (``other`` < 0),
+    else where the two edges' lines meet."""
+    if other < 0:
+        return x, y
+    return _meet(c, edge, other)
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
 def _clip(
     c: np.ndarray, i: int, j: int, px: float, py: float, dx: float, dy: float
 ) -> tuple[float, float, int, int]:
@@ -301,20 +310,8 @@ def _pieces(
                         grown = np.empty((cap, 2, 2))
                         grown[:m_out] = out[:m_out]
                         out = grown
-                    if p_at < 0:
-                        out[m_out, 0, 0] = px
-                        out[m_out, 0, 1] = py
-                    else:
-                        x, y = _meet(c, i * 4 + k, p_at)
-                        out[m_out, 0, 0] = x
-                        out[m_out, 0, 1] = y
-                    if pa < 0:
-                        out[m_out, 1, 0] = qx
-                        out[m_out, 1, 1] = qy
-                    else:
-                        x, y = _meet(c, i * 4 + k, pa)
-                        out[m_out, 1, 0] = x
-                        out[m_out, 1, 1] = y
+                    out[m_out, 0, 0], out[m_out, 0, 1] = _end(c, i * 4 + k, p_at, px, py)
+                    out[m_out, 1, 0], out[m_out, 1, 1] = _end(c, i * 4 + k, pa, qx, qy)
                     m_out += 1
                 if s < m and hi[order[s]] > t_at:
                     t_at = hi[order[s]]
