@@ -22,10 +22,12 @@ other still imports and loads its kernels (~2.5 s of CPU), and their start-ups' 
 measured) counts in the makespan. Start-up is a cost of a restart, not of jobs/s, so the target is
 read on ``ready``; ``cold`` is printed beside it.
 
-The simulated sites are the same in every run; the runs alternate (1, 2, 2, 1) so that a
-change of the machine's other load hits both counts alike. Other processes' CPU is reported.
+The simulated sites are the same in every run; the runs alternate (1, 2, 2, 1, 1, 2, 2, 1) so
+that a change of the machine's speed hits both counts alike. Besides the best and the median of
+each count, each adjacent pair of runs gives a ratio (:func:`paired_ratios`); their median is the
+figure least moved by the machine's drift. Other processes' CPU is reported.
 
-    .venv/bin/python bench/bench_workers.py [--sites 8] [--views 2500] [--repeat 2] [--start ready,cold]
+    .venv/bin/python bench/bench_workers.py [--sites 8] [--views 2500] [--repeat 4] [--start ready,cold]
 """
 
 from __future__ import annotations
@@ -196,6 +198,19 @@ def run(sites: list[SimulatedSite], n_workers: int, tmp: Path, *, gate: bool) ->
     }
 
 
+def paired_ratios(order: list[int], runs: list[dict[str, float]]) -> list[float]:
+    """2-worker over 1-worker jobs/s of each adjacent pair of runs (the order pairs them: 1 2, 2 1, …).
+
+    The machine's speed drifts by tens of percent over minutes (the same 1-worker run took 2.9-5.0 s
+    within an hour); runs seconds apart see the same phase, so a pair's ratio cancels most of it,
+    where the best or median of each count can pair a fast phase with a slow one."""
+    out = []
+    for i in range(0, len(order) - 1, 2):
+        by = {order[i]: runs[i], order[i + 1]: runs[i + 1]}
+        out.append(by[2]["jobs_per_s"] / by[1]["jobs_per_s"])
+    return out
+
+
 def report_run(n: int, r: dict[str, float]) -> None:
     print(
         f"  {n} worker process{'es' if n > 1 else ''}: {r['jobs']} jobs in {r['makespan_s']:.2f} s "
@@ -215,7 +230,7 @@ def main() -> None:
     ap.add_argument("--sites", type=int, default=8)
     ap.add_argument("--views", type=int, default=2500, help="views per visit")
     ap.add_argument(
-        "--repeat", type=int, default=2, help="runs of each worker count, in the order 1, 2, 2, 1, ..."
+        "--repeat", type=int, default=4, help="runs of each worker count, in the order 1, 2, 2, 1, ..."
     )
     ap.add_argument(
         "--start",
@@ -238,18 +253,22 @@ def main() -> None:
                 f"\n{start} start ({'queue opened when all workers are up' if start == 'ready' else 'queue open while workers start'}):"
             )
             results: dict[int, list[dict[str, float]]] = {1: [], 2: []}
+            in_order: list[dict[str, float]] = []
             for n in order:
                 r = run(sites, n, Path(tmp), gate=start == "ready")
                 results[n].append(r)
+                in_order.append(r)
                 every.append(r)
                 report_run(n, r)
             best = {n: max(r["jobs_per_s"] for r in rs) for n, rs in results.items()}
             median = {n: statistics.median(r["jobs_per_s"] for r in rs) for n, rs in results.items()}
+            paired = paired_ratios(order, in_order)
             target = " (target ≥ 1.7×)" if start == "ready" else " (start-up spread included)"
             summary.append(
                 f"{start:>5} start, jobs/s best of {args.repeat}: 1 worker {best[1]:.2f}, 2 workers "
                 f"{best[2]:.2f}: ratio {best[2] / best[1]:.2f}×{target}; median ratio "
-                f"{median[2] / median[1]:.2f}×"
+                f"{median[2] / median[1]:.2f}×; adjacent pairs: median {statistics.median(paired):.2f}× "
+                f"({', '.join(f'{p:.2f}' for p in paired)})"
             )
     print()
     for line in summary:
