@@ -14,7 +14,7 @@ BENCHES = [
         "coverage of the dataset's visits vs shapely.union_all and PostGIS ST_Union",
         ["bench_coverage_union.py"],
     ),
-    ("writing footprints: the 0017 table vs the foreign key to views", ["bench_footprint_writes.py"]),
+    ("writing views and footprints: the 0018 tables vs the foreign keys", ["bench_write_keys.py"]),
     ("a paper-size pair end to end through a fresh server vs naive PostGIS", ["bench_end_to_end.py"]),
     ("whole simulated dataset through the API", ["bench_dataset.py"]),
     (

@@ -85,7 +85,7 @@ class View(Base):
     __table_args__ = (
         UniqueConstraint("site_id", "visit_id", "image"),
         UniqueConstraint("site_id", "visit_id", "key"),  # a media key names one view of a visit (0010)
-        ForeignKeyConstraint(["site_id", "visit_id"], ["visits.site_id", "visits.id"], ondelete="CASCADE"),
+        # no foreign key to visits (0018): the locks keep a view from outliving its visit
         Index("views_visit_idx", "visit_id"),
         Index(  # camera positions as points, for bbox selections (migrations 0005, 0015)
             "views_camera_spgist",

@@ -131,7 +131,15 @@ def create_visit(
 
 
 def lock_visit(conn: Connection, visit_id: int) -> None:
-    """Serialise writers of one visit's views for the rest of the transaction."""
+    """Serialise writers of one visit's views for the rest of the transaction.
+
+    The site's share lock comes first (:func:`lock_site_shared`; always site, then visit, as a
+    deletion takes them): a deletion, which takes the site exclusively, then waits for the writer's
+    commit, and a writer that comes after it finds the visit gone. That is what keeps a view from
+    outliving its visit; no foreign key checks it row by row (migration 0018)."""
+    site = conn.execute(text("SELECT site_id FROM visits WHERE id = :v"), {"v": visit_id}).scalar()
+    if site is not None:  # a site deleted meanwhile leaves no visit: the next statement says so
+        conn.execute(text("SELECT 1 FROM sites WHERE id = :s FOR SHARE"), {"s": site})
     if conn.execute(text("SELECT 1 FROM visits WHERE id = :v FOR UPDATE"), {"v": visit_id}).first() is None:
         raise NotFound(f"visit {visit_id} does not exist")
 
@@ -196,8 +204,9 @@ SITE_TABLES = (
 )
 
 
-def lock_site_for_job(conn: Connection, site_id: int) -> None:
-    """A job's share lock of its site for the rest of its transaction: deletions wait for it."""
+def lock_site_shared(conn: Connection, site_id: int) -> None:
+    """The share lock of a site for the rest of the transaction, taken by every job and by every
+    writer of a visit's views (:func:`lock_visit`): deletions wait for it."""
     if conn.execute(text("SELECT 1 FROM sites WHERE id = :s FOR SHARE"), {"s": site_id}).first() is None:
         raise NotFound(f"site {site_id} does not exist")
 

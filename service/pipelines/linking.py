@@ -24,7 +24,7 @@ from service.db.engine import set_local_timeout
 from service.db.sites import (
     content_version,
     get_visit,
-    lock_site_for_job,
+    lock_site_shared,
     set_linked_version,
     site_frame,
     site_visits,
@@ -59,7 +59,7 @@ def process_visit(engine: Engine, settings: Settings, visit_id: int, progress: P
     with engine.begin() as conn:
         set_local_timeout(conn, "statement_timeout", settings.job_statement_timeout_s)
         visit = get_visit(conn, visit_id)
-        lock_site_for_job(conn, visit.site_id)
+        lock_site_shared(conn, visit.site_id)
         version = content_version(conn, visit_id)
         frame = site_frame(conn, visit.site_id)
         stored = load_views(conn, visit.site_id, visit_id)

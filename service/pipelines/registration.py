@@ -32,7 +32,7 @@ from sqlalchemy import Engine
 from service.db import jobs as job_store
 from service.db import point_clouds as cloud_store
 from service.db import registrations as registration_store
-from service.db.sites import get_site, get_visit, lock_site_for_job
+from service.db.sites import get_site, get_visit, lock_site_shared
 from service.domain.jobs import Progress, SubmittedJob
 from service.domain.sites import VisitInfo
 from service.errors import Conflict, InvalidInput, NotFound
@@ -187,7 +187,7 @@ def run_registration(
         raise RegistrationFailed(str(exc)) from exc
     record = result.to_dict()
     with engine.begin() as conn:
-        lock_site_for_job(conn, source.site_id)
+        lock_site_shared(conn, source.site_id)
         get_visit(conn, source_id)
         get_visit(conn, target_id)  # neither was deleted meanwhile
         registration_store.store_registration(

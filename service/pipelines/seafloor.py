@@ -25,7 +25,7 @@ from sqlalchemy import Connection, Engine
 
 from service.db import jobs as job_store
 from service.db import seafloor as store
-from service.db.sites import get_site, list_visits, lock_site_for_job, site_frame
+from service.db.sites import get_site, list_visits, lock_site_shared, site_frame
 from service.db.views import load_views
 from service.domain.jobs import Progress, SubmittedJob
 from service.errors import Conflict, InvalidInput, NotFound
@@ -152,7 +152,7 @@ def run_seafloor_job(
     """The ``seafloor_model`` job kind: rebuild the site's model in one transaction."""
     site_id = int(params["site_id"])
     with engine.begin() as conn:
-        lock_site_for_job(conn, site_id)
+        lock_site_shared(conn, site_id)
         progress(0.1, f"rebuilding the seafloor model of site {site_id}")
         result = rebuild_seafloor(
             conn,
