@@ -261,5 +261,6 @@ def test_concurrent_posts_of_the_same_views_make_one_job(db_url: str, tmp_path: 
             t.start()
         for t in threads:
             t.join()
+        assert len(results) == 8, "a writer was refused (a deadlock of the site and visit locks?)"
         assert len({r["job_id"] for r in results}) == 1
         assert sum(r["inserted"] for r in results) == len(views)

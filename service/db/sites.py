@@ -133,13 +133,26 @@ def create_visit(
 def lock_visit(conn: Connection, visit_id: int) -> None:
     """Serialise writers of one visit's views for the rest of the transaction.
 
-    The site's share lock comes first (:func:`lock_site_shared`; always site, then visit, as a
-    deletion takes them): a deletion, which takes the site exclusively, then waits for the writer's
-    commit, and a writer that comes after it finds the visit gone. That is what keeps a view from
-    outliving its visit; no foreign key checks it row by row (migration 0018)."""
-    site = conn.execute(text("SELECT site_id FROM visits WHERE id = :v"), {"v": visit_id}).scalar()
-    if site is not None:  # a site deleted meanwhile leaves no visit: the next statement says so
-        conn.execute(text("SELECT 1 FROM sites WHERE id = :s FOR SHARE"), {"s": site})
+    The site's lock comes first (always site, then visit, as a deletion takes them): a deletion,
+    which takes the site exclusively, then waits for the writer's commit, and a writer that comes
+    after it finds the visit gone. That is what keeps a view from outliving its visit; no foreign
+    key checks it row by row (migration 0018).
+
+    The site's lock is a share lock (:func:`lock_site_shared`, compatible with running jobs and
+    other writers), except while the site has no frame yet: then this writer may set it
+    (:func:`ensure_site_frame` updates the site's row), so it takes the row lock an update takes
+    (``FOR NO KEY UPDATE``) at once. Two first writers then queue at the site instead of each
+    holding a share lock the other's update waits for while it waits for the visit (a deadlock)."""
+    row = conn.execute(
+        text(
+            "SELECT v.site_id, s.origin_lat IS NULL AS unframed FROM visits v "
+            "JOIN sites s ON s.id = v.site_id WHERE v.id = :v"
+        ),
+        {"v": visit_id},
+    ).first()
+    if row is not None:  # a site deleted meanwhile leaves no visit: the statement below says so
+        mode = "NO KEY UPDATE" if row.unframed else "SHARE"
+        conn.execute(text(f"SELECT 1 FROM sites WHERE id = :s FOR {mode}"), {"s": row.site_id})
     if conn.execute(text("SELECT 1 FROM visits WHERE id = :v FOR UPDATE"), {"v": visit_id}).first() is None:
         raise NotFound(f"visit {visit_id} does not exist")
 
