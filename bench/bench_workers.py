@@ -98,14 +98,17 @@ def machine_busy_seconds() -> float:
 
 def registered(url: str, n: int, procs: list[psutil.Process]) -> float:
     """Wait until ``n`` workers registered with procrastinate (start-up done, they fetch jobs next);
-    the workers' CPU seconds until then."""
+    the workers' CPU seconds then.
+
+    The bench reads processes' CPU as rarely as it can: psutil finds a process's children by
+    reading every process's ``/proc`` entry (~10 ms of CPU), and on 2 cores a bench that did so
+    every 50 ms, and after every job, took CPU from the workers it measured."""
     eng = create_engine(url)
     try:
         while True:
-            cpu = cpu_seconds(procs)
             with eng.connect() as conn:
                 if conn.execute(text("SELECT count(*) FROM procrastinate_workers")).scalar_one() >= n:
-                    return cpu
+                    return cpu_seconds(procs)
             time.sleep(0.05)
     finally:
         eng.dispose()
@@ -153,12 +156,11 @@ def run(sites: list[SimulatedSite], n_workers: int, tmp: Path, *, gate: bool) ->
         try:
             t1 = time.perf_counter()
             busy0, pg0, api0 = machine_busy_seconds(), cpu_seconds(pg), cpu_seconds(server)
-            worker_cpu = 0.0
             startup_cpu = registered(url, n_workers, procs)
             queue_lock.commit()  # the queue opens: every worker fetches at once
             for job_id in job_ids:
                 api.wait_job(job_id, poll_s=0.2, timeout_s=900)
-                worker_cpu = max(worker_cpu, cpu_seconds(procs))
+            worker_cpu = cpu_seconds(procs)  # once, while the workers still run
             wall_s = time.perf_counter() - t1
             busy = machine_busy_seconds() - busy0
             pg_cpu, api_cpu = cpu_seconds(pg) - pg0, cpu_seconds(server) - api0
