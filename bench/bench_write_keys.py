@@ -6,9 +6,12 @@ A foreign key makes PostgreSQL run an after-row trigger per written row (a looku
 referenced row and a ``FOR KEY SHARE`` lock of it). One simulated site's visits are stored once,
 untimed. Each round then rewrites every visit, once with both keys present (added ``NOT VALID``:
 rows already there are not re-checked, every new row is) and once without, in alternating order:
-per visit, in one committed transaction, its footprints and views are deleted (untimed), its views
-upserted as a request does (``upsert_views``, timed) and its footprints written as the linking job
-does (``replace_footprints``, timed); an untimed VACUUM follows, so both modes see the same tables.
+per visit, its footprints and views are deleted (untimed) and its views upserted as a request does
+(``upsert_views``, timed) in one committed transaction, then its footprints written as the linking
+job does (``replace_footprints``, timed) in another, after the views' commit as in the service
+(a key check of rows the same transaction wrote is cheaper: one run that wrote both in one
+transaction saw no cost of the footprints' key); an untimed VACUUM follows, so both modes see the
+same tables.
 It prints the median time of each write per row, and the ratios.
 
     .venv/bin/python bench/bench_write_keys.py [--views 5000] [--visits 4] [--rounds 7]
@@ -81,13 +84,14 @@ def main() -> None:
                     admin.execute(f"ALTER TABLE {table} ADD CONSTRAINT {name} {definition} NOT VALID")
             spent = {"views upsert": 0.0, "footprints COPY": 0.0}
             for vid, visit in zip(visit_ids, sim.visits, strict=True):
-                with eng.begin() as conn:
+                with eng.begin() as conn:  # a request: the views
                     p = {"s": site_id, "v": vid}
                     conn.execute(text("DELETE FROM footprints WHERE site_id = :s AND visit_id = :v"), p)
                     conn.execute(text("DELETE FROM views WHERE site_id = :s AND visit_id = :v"), p)
                     t0 = time.perf_counter()
                     upsert_views(conn, site_id, vid, visit.views, frame)
                     spent["views upsert"] += time.perf_counter() - t0
+                with eng.begin() as conn:  # the job, after the request's commit: the footprints
                     stored = load_views(conn, site_id, vid)
                     batch = footprints_for_views(stored.table, sim.camera, sim.extrinsics, frame)
                     t0 = time.perf_counter()
