@@ -38,7 +38,7 @@ def test_single_flight_computes_once() -> None:
         t.start()
     for t in threads:
         t.join()
-    assert len(calls) == 1 and {r.body for r in results} == {b"body"}
+    assert len(calls) == 1 and len(results) == 8 and {r.body for r in results} == {b"body"}
 
 
 def test_failed_compute_lets_the_next_request_try() -> None:
