@@ -255,16 +255,14 @@ def main() -> None:
                 f"\n{start} start ({'queue opened when all workers are up' if start == 'ready' else 'queue open while workers start'}):"
             )
             results: dict[int, list[dict[str, float]]] = {1: [], 2: []}
-            in_order: list[dict[str, float]] = []
             for n in order:
                 r = run(sites, n, Path(tmp), gate=start == "ready")
                 results[n].append(r)
-                in_order.append(r)
                 every.append(r)
                 report_run(n, r)
             best = {n: max(r["jobs_per_s"] for r in rs) for n, rs in results.items()}
             median = {n: statistics.median(r["jobs_per_s"] for r in rs) for n, rs in results.items()}
-            paired = paired_ratios(order, in_order)
+            paired = paired_ratios(order, every[-len(order) :])  # this start's runs, in order
             target = " (target ≥ 1.7×)" if start == "ready" else " (start-up spread included)"
             summary.append(
                 f"{start:>5} start, jobs/s best of {args.repeat}: 1 worker {best[1]:.2f}, 2 workers "

@@ -151,8 +151,7 @@ def lock_visit(conn: Connection, visit_id: int) -> None:
         {"v": visit_id},
     ).first()
     if row is not None:  # a site deleted meanwhile leaves no visit: the statement below says so
-        mode = "NO KEY UPDATE" if row.unframed else "SHARE"
-        conn.execute(text(f"SELECT 1 FROM sites WHERE id = :s FOR {mode}"), {"s": row.site_id})
+        _lock_site_row(conn, row.site_id, "NO KEY UPDATE" if row.unframed else "SHARE")
     if conn.execute(text("SELECT 1 FROM visits WHERE id = :v FOR UPDATE"), {"v": visit_id}).first() is None:
         raise NotFound(f"visit {visit_id} does not exist")
 
@@ -217,10 +216,18 @@ SITE_TABLES = (
 )
 
 
+def _lock_site_row(conn: Connection, site_id: int, strength: str) -> bool:
+    """Lock the site's row ``FOR <strength>`` for the rest of the transaction; False if it is gone."""
+    return (
+        conn.execute(text(f"SELECT 1 FROM sites WHERE id = :s FOR {strength}"), {"s": site_id}).first()
+        is not None
+    )
+
+
 def lock_site_shared(conn: Connection, site_id: int) -> None:
     """The share lock of a site for the rest of the transaction, taken by every job and by every
     writer of a visit's views (:func:`lock_visit`): deletions wait for it."""
-    if conn.execute(text("SELECT 1 FROM sites WHERE id = :s FOR SHARE"), {"s": site_id}).first() is None:
+    if not _lock_site_row(conn, site_id, "SHARE"):
         raise NotFound(f"site {site_id} does not exist")
 
 
@@ -228,7 +235,7 @@ def lock_site_for_delete(conn: Connection, site_id: int, wait_s: float) -> None:
     """The exclusive lock of a site (waits at most ``wait_s`` for running jobs' transactions to end)."""
     set_local_timeout(conn, "lock_timeout", wait_s)
     try:
-        row = conn.execute(text("SELECT 1 FROM sites WHERE id = :s FOR UPDATE"), {"s": site_id}).first()
+        found = _lock_site_row(conn, site_id, "UPDATE")
     except OperationalError as exc:
         if getattr(exc.orig, "sqlstate", None) == "55P03":  # lock_not_available
             raise Conflict(
@@ -236,7 +243,7 @@ def lock_site_for_delete(conn: Connection, site_id: int, wait_s: float) -> None:
             ) from None
         raise
     set_local_timeout(conn, "lock_timeout", 0)
-    if row is None:
+    if not found:
         raise NotFound(f"site {site_id} does not exist")
 
 
