@@ -8,12 +8,21 @@ defer was lost, so an accepted request is never forgotten.
 from __future__ import annotations
 
 import json
+import logging
+import math
+import threading
+import time
 from typing import Any
 
 import psycopg
 from sqlalchemy import Connection, Engine, text
 
 from service.domain.jobs import JobRecord
+
+log = logging.getLogger("benthic.jobs")
+
+# the shortest time between two written progress updates of one job (JobReporter)
+PROGRESS_INTERVAL_S = 0.5
 
 
 def create_job(
@@ -91,15 +100,30 @@ class JobCancelled(Exception):
 
 
 class JobReporter:
-    """Progress reporting from inside a task; each update is its own short transaction.
+    """Progress reporting from inside a task; each written update is its own short transaction.
 
     Only a running job is updated: a cancelled job's next progress report raises
     :class:`JobCancelled`, and its end (success or failure) changes nothing.
+
+    Updates are written at most every ``min_interval_s`` (:data:`PROGRESS_INTERVAL_S`). A report
+    that comes sooner is kept, and a timer thread writes the latest kept one when the interval is
+    up, unless a newer write or the job's end came first. So a client watching a long job still
+    sees each stage's message while that stage runs, and a short job costs no write, notification
+    or woken long poll per stage (docs/architecture.md, "How a job runs"). A cancellation found by
+    the timer's write raises at the job's next report.
     """
 
-    def __init__(self, engine: Engine, job_id: int) -> None:
+    def __init__(self, engine: Engine, job_id: int, min_interval_s: float | None = None) -> None:
         self.engine = engine
         self.job_id = job_id
+        self.min_interval_s = PROGRESS_INTERVAL_S if min_interval_s is None else min_interval_s
+        self.writes = 0  # progress rows written (for the tests)
+        self._lock = threading.Lock()
+        self._last_write = -math.inf
+        self._pending: tuple[float, str] | None = None
+        self._timer: threading.Timer | None = None
+        self._ended = False
+        self._cancelled = False
 
     def start(self) -> JobRecord | None:
         with self.engine.begin() as conn:
@@ -110,9 +134,36 @@ class JobReporter:
                 ),
                 {"id": self.job_id},
             )
-            return get_job(conn, self.job_id)
+            record = get_job(conn, self.job_id)
+        self._last_write = time.monotonic()
+        return record
 
     def progress(self, fraction: float, message: str) -> None:
+        if self._cancelled:
+            raise self._stop()
+        with self._lock:
+            now = time.monotonic()
+            due = self._last_write + self.min_interval_s
+            if now < due:  # too soon: the timer writes the latest report when the interval is up
+                self._pending = (fraction, message)
+                if self._timer is None:
+                    self._timer = threading.Timer(due - now, self._write_pending)
+                    self._timer.daemon = True
+                    self._timer.start()
+                return
+            self._pending = None
+            self._last_write = now
+        if not self._write(fraction, message):
+            self._cancelled = True
+            raise self._stop()
+
+    def _stop(self) -> JobCancelled:
+        """The job was cancelled and stops at this report: nothing kept is written any more."""
+        self.close()
+        return JobCancelled(f"job {self.job_id} was cancelled")
+
+    def _write(self, fraction: float, message: str) -> bool:
+        """Write one update; False when the job is no longer running (cancelled, or ended)."""
         with self.engine.begin() as conn:
             updated = conn.execute(
                 text(
@@ -121,10 +172,35 @@ class JobReporter:
                 ),
                 {"p": max(0.0, min(1.0, fraction)), "m": message, "id": self.job_id},
             ).rowcount
-        if not updated:
-            raise JobCancelled(f"job {self.job_id} was cancelled")
+        with self._lock:
+            self.writes += 1
+        return bool(updated)
+
+    def _write_pending(self) -> None:
+        """The timer: write the kept report, if the job has neither ended nor reported anew since."""
+        with self._lock:
+            self._timer = None
+            pending, self._pending = self._pending, None
+            if pending is None or self._ended:
+                return
+            self._last_write = time.monotonic()
+        try:
+            if not self._write(*pending):
+                self._cancelled = True
+        except Exception:  # a lost progress update is not the job's failure; the next report retries
+            log.exception("could not write the progress of job %s", self.job_id)
+
+    def close(self) -> None:
+        """The job ends: no kept report is written after this (its own end is the last word)."""
+        with self._lock:
+            self._ended = True
+            self._pending = None
+            timer, self._timer = self._timer, None
+        if timer is not None:
+            timer.cancel()
 
     def succeed(self, result: dict[str, Any]) -> None:
+        self.close()
         with self.engine.begin() as conn:
             conn.execute(
                 text(
@@ -135,6 +211,7 @@ class JobReporter:
             )
 
     def fail(self, error: str) -> None:
+        self.close()
         with self.engine.begin() as conn:
             conn.execute(
                 text(

@@ -69,7 +69,7 @@ def run_job(engine: Engine, settings: Settings, job_id: int) -> str:
         return "failed"
     try:
         result = kind(engine, settings, record.params or {}, reporter.progress)
-    except job_store.JobCancelled:
+    except job_store.JobCancelled:  # the reporter raised it, and writes nothing more
         log.info("job %s was cancelled; its transaction rolled back", job_id)
         return "cancelled"
     except Exception as exc:  # a job's failure is data for the client, not a crash
