@@ -189,6 +189,9 @@ def run(sites: list[SimulatedSite], n_workers: int, tmp: Path, *, gate: bool) ->
         "makespan_s": makespan,
         "jobs_per_s": len(rows) / makespan,
         "mean_job_s": run_s / len(rows),
+        # the share of the workers' time (N × makespan) spent inside jobs: 1 − the gaps between jobs
+        # and the end, where one worker has no job it may take (the rest are of a running job's site)
+        "busy_share": run_s / (n_workers * makespan),
         "max_parallel": max_overlap([(r.started_at, r.finished_at) for r in rows]),
         "max_parallel_one_site": max(max_overlap(v) for v in per_site.values()),
         "worker_cpu_s": worker_cpu,
@@ -217,7 +220,8 @@ def report_run(n: int, r: dict[str, float]) -> None:
     print(
         f"  {n} worker process{'es' if n > 1 else ''}: {r['jobs']} jobs in {r['makespan_s']:.2f} s "
         f"(first start → last finish) = {r['jobs_per_s']:.2f} jobs/s; mean job {r['mean_job_s']:.2f} s; "
-        f"at most {r['max_parallel']} jobs at once, {r['max_parallel_one_site']} of one site"
+        f"at most {r['max_parallel']} jobs at once, {r['max_parallel_one_site']} of one site; "
+        f"workers inside a job {100 * r['busy_share']:.0f} % of the time"
     )
     print(
         f"    CPU while draining ({r['wall_s']:.1f} s): workers {r['worker_cpu_s']:.1f} s "
