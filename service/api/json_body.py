@@ -41,11 +41,18 @@ def dumps(value: Any, compact: bool = False) -> str:
 
     The common case (no non-finite value) is encoded once by the C encoder; only a body that
     holds NaN or an infinity is walked."""
-    separators = (",", ":") if compact else None
+    encoder = _COMPACT if compact else _SPACED
     try:
-        return json.dumps(value, ensure_ascii=not compact, allow_nan=False, separators=separators)
+        return encoder.encode(value)
     except (ValueError, TypeError):  # NaN / Infinity, or numpy scalars and arrays
-        return json.dumps(plain(value), ensure_ascii=not compact, allow_nan=False, separators=separators)
+        return encoder.encode(plain(value))
+
+
+# What json.dumps builds on every call when given any non-default option (~1.5 µs, three times
+# the encoding of a short string: a links body dumps every image name of two visits). An encoder
+# keeps no state between calls, so threads share these.
+_SPACED = json.JSONEncoder(ensure_ascii=True, allow_nan=False)
+_COMPACT = json.JSONEncoder(ensure_ascii=False, allow_nan=False, separators=(",", ":"))
 
 
 def number(value: float, spec: str) -> str:
