@@ -48,19 +48,16 @@ WITH l AS (
          a.id + :views + d AS view_b, 0.3::float8 AS iou, 0.3::float8 AS distance_m
   FROM views a, generate_series(0, 1) d
   WHERE a.visit_id % 2 = 1 AND a.id + :views + d <= :views * 2 * :sites
-), r AS (  -- blocks of 360 links in (view_a, view_b) order, as service/db/link_blocks.py writes them
+), r AS (  -- blocks of 360 links in (view_a, view_b) order, in service/db/link_blocks.py's format
   SELECT l.*, (row_number() OVER (PARTITION BY site_id, visit_a, visit_b ORDER BY view_a, view_b) - 1) / 360 AS blk
   FROM l
-), m AS (
-  SELECT r.*, min(view_a) OVER w AS a0, min(view_b) OVER w AS b0
-  FROM r WINDOW w AS (PARTITION BY site_id, visit_a, visit_b, blk)
 )
 INSERT INTO link_blocks (site_id, visit_a, visit_b, block, view_a0, view_a1, view_b0, view_b1, n,
-                         max_distance_m, a_off, b_off, iou, distance_m)
-  SELECT site_id, visit_a, visit_b, blk, min(a0), max(view_a), min(b0), max(view_b), count(*), max(distance_m),
-         array_agg((view_a - a0)::int2 ORDER BY view_a, view_b), array_agg((view_b - b0)::int4 ORDER BY view_a, view_b),
-         array_agg(iou ORDER BY view_a, view_b), array_agg(distance_m ORDER BY view_a, view_b)
-  FROM m GROUP BY site_id, visit_a, visit_b, blk;
+                         max_distance_m, views_twkb, iou_distance)
+  SELECT site_id, visit_a, visit_b, blk, min(view_a), max(view_a), min(view_b), max(view_b), count(*), max(distance_m),
+         ST_AsTWKB(ST_Multi(ST_Collect(ST_MakePoint(view_a, view_b) ORDER BY view_a, view_b)), 0),
+         string_agg(float8send(iou) || float8send(distance_m), ''::bytea ORDER BY view_a, view_b)
+  FROM r GROUP BY site_id, visit_a, visit_b, blk;
 INSERT INTO link_pairs (site_id, visit_a, visit_b, n_links, stored_min_iou)
   SELECT site_id, visit_a, visit_b, count(*), 0.0 FROM links GROUP BY 1, 2, 3;
 INSERT INTO visit_coverage (site_id, visit_id, geom, local_wkb, area_m2, footprints)

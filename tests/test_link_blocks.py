@@ -1,21 +1,28 @@
-"""Compact link storage (service/db/link_blocks.py): blocks cut where the format needs, every link
-back bit for bit, the ``links`` view in stored order, a view's links, the old rows converted by
-migration 0014, and the size a link takes on disk."""
+"""Compact link storage (service/db/link_blocks.py): blocks cut to fit a page, every link back bit
+for bit, the ``links`` view in stored order, a view's links, the old rows converted by migrations
+0014 and 0019, and the size a link takes on disk."""
 
 from __future__ import annotations
 
 import itertools
-import struct
 
 import numpy as np
-import pytest
 from alembic import command
 from sqlalchemy import create_engine, text
 
-from service.db.copy_binary import array_elements
 from service.db.engine import _alembic_config
-from service.db.link_blocks import A_SPAN, B_SPAN, BLOCK_LINKS, block_bounds, read_blocks, write_blocks
+from service.db.link_blocks import (
+    BLOCK_BYTES,
+    ROW_BYTES,
+    VALUE_BYTES,
+    block_bounds,
+    encode_blocks,
+    link_costs,
+    read_blocks,
+    write_blocks,
+)
 from service.db.links import links_of_view, load_links
+from service.db.twkb import varint_lengths
 
 
 def pair_links(rng: np.random.Generator, n_a: int, n_b: int, per_view: int, a0: int, b0: int):  # type: ignore[no-untyped-def]
@@ -34,45 +41,34 @@ def pair_links(rng: np.random.Generator, n_a: int, n_b: int, per_view: int, a0: 
     return view_a, view_b, iou, dist
 
 
-def test_block_bounds_cut_every_block_size_links() -> None:
-    a = np.repeat(np.arange(100, dtype=np.int64), 10)  # 1,000 links, 10 per view
-    b = np.tile(np.arange(10, dtype=np.int64), 100)
-    cuts = block_bounds(a, b)
-    assert cuts.tolist() == [0, 360, 720, 1000]
-    assert block_bounds(a[:0], b[:0]).tolist() == [0]
+def block_bytes(a: np.ndarray, b: np.ndarray) -> int:
+    """A block's two payload columns, counted plainly: the multipoint's type, metadata and count,
+    each point's two zigzag varints (the first from (0, 0)), and two doubles a link."""
+    zz = lambda v: (v << 1) ^ (v >> 63)  # noqa: E731
+    dx, dy = np.diff(a, prepend=0), np.diff(b, prepend=0)
+    points = int(varint_lengths(zz(dx)).sum() + varint_lengths(zz(dy)).sum())
+    return 2 + int(varint_lengths(np.array([len(a)]))[0]) + points + VALUE_BYTES * len(a)
 
 
-def test_block_bounds_cut_where_an_offset_would_overflow() -> None:
-    a = np.array([0, 1, A_SPAN, A_SPAN + 1, A_SPAN + 2], dtype=np.int64)  # A_SPAN + 1 is one too far from 0
-    b = np.zeros(5, dtype=np.int64)
-    assert block_bounds(a, b).tolist() == [0, 3, 5]
-    a = np.zeros(4, dtype=np.int64)
-    b = np.array([5, 5 + B_SPAN, 6 + B_SPAN, 7], dtype=np.int64)  # b span of the first three is B_SPAN + 1
-    assert block_bounds(a, b).tolist() == [0, 2, 4]
-    a = np.zeros(1000, dtype=np.int64)  # one view with 1,000 links: blocks of one view_a
-    assert block_bounds(a, np.arange(1000, dtype=np.int64)).tolist() == [0, 360, 720, 1000]
-
-
-def test_array_elements_take_apart_array_send_forms_back_to_back() -> None:
-    def array_send(values: list[float], code: str, oid: int) -> bytes:  # PostgreSQL's array_send
-        size = struct.calcsize(">" + code)
-        head = struct.pack(">iiiii", 1, 0, oid, len(values), 1)
-        return head + b"".join(struct.pack(">i" + code, size, v) for v in values)
-
-    counts = np.array([3, 1, 5])
-    for kind, code, oid, values in (
-        ("int2", "h", 21, [0, 1, 32767, 7, 0, 1, 2, 3, 4]),
-        ("int4", "i", 23, [0, 2**31 - 1, 5, 9, 1, 2, 3, 4, 5]),
-        ("float8", "d", 701, [0.1, -0.0, float(np.nextafter(0.07, 1)), 1e-300, 2.5, 3, 4, 5, 6]),
-    ):
-        parts, i = [], 0
-        for c in counts:
-            parts.append(array_send(values[i : i + c], code, oid))
-            i += c
-        back = array_elements(b"".join(parts), counts, kind)
-        assert back.tobytes() == np.array(values, dtype=">" + code).tobytes()
-    with pytest.raises(ValueError, match="does not match"):
-        array_elements(b"\x00" * 10, counts, "int2")
+def test_block_bounds_fill_each_block_up_to_its_bytes() -> None:
+    rng = np.random.default_rng(3)
+    for a, b in [
+        (np.repeat(np.arange(2000, dtype=np.int64), 10), np.tile(np.arange(10, dtype=np.int64), 2000)),
+        (np.sort(rng.integers(0, 10**9, 5000)), rng.integers(0, 2**40, 5000)),  # sparse: long varints
+        (np.zeros(3000, dtype=np.int64), np.arange(3000, dtype=np.int64)),  # one view's links
+    ]:
+        order = np.lexsort((b, a))
+        a, b = a[order].astype(np.int64), b[order].astype(np.int64)
+        cuts = block_bounds(a, b)
+        assert cuts[0] == 0 and cuts[-1] == len(a) and np.all(np.diff(cuts) > 0)
+        for s, e in itertools.pairwise(cuts):
+            assert block_bytes(a[s:e], b[s:e]) <= BLOCK_BYTES
+            if e < len(a):  # not cut before it fills: one more link would not have fitted the budget
+                assert block_bytes(a[s : e + 1], b[s : e + 1]) > BLOCK_BYTES - 40
+    assert block_bounds(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)).tolist() == [0]
+    dense = np.repeat(np.arange(2000, dtype=np.int64), 10), np.tile(np.arange(10, dtype=np.int64), 2000)
+    assert link_costs(*dense)[1:].max() == VALUE_BYTES + 2  # a delta of 0 or ±1 a view: 1 byte each
+    assert np.diff(block_bounds(*dense))[0] >= BLOCK_BYTES // (VALUE_BYTES + 2) - 2
 
 
 def test_blocks_keep_every_link_bit_for_bit_and_the_view_unrolls_them(db_url: str) -> None:
@@ -81,7 +77,13 @@ def test_blocks_keep_every_link_bit_for_bit_and_the_view_unrolls_them(db_url: st
     engine = create_engine(db_url)
     with engine.begin() as conn:
         blocks = write_blocks(conn, 91, 1, 2, view_a, view_b, iou, dist)
-        assert blocks == -(-len(view_a) // BLOCK_LINKS)
+        assert blocks == len(block_bounds(view_a, view_b)) - 1 > 1
+        sizes = conn.execute(
+            text(
+                "SELECT max(pg_column_size(k.*)), bool_and(pg_column_size(views_twkb) > length(views_twkb) AND pg_column_size(iou_distance) > length(iou_distance)) "
+                "FROM link_blocks k WHERE site_id = 91"
+            )
+        ).one()
         got = read_blocks(conn, "site_id = %s AND visit_a = %s AND visit_b = %s", (91, 1, 2))
         rows = conn.execute(
             text(
@@ -98,6 +100,7 @@ def test_blocks_keep_every_link_bit_for_bit_and_the_view_unrolls_them(db_url: st
     assert [(r.view_a, r.view_b) for r in rows] == list(zip(view_a.tolist(), view_b.tolist(), strict=True))
     assert np.array([r.iou for r in rows]).tobytes() == iou.tobytes()
     assert n_view == int((iou > 0.07).sum())
+    assert sizes[0] <= ROW_BYTES and sizes[1]  # in line and uncompressed: one block a page
 
 
 def test_loaded_links_filter_min_iou_at_query_time_in_both_directions(db_url: str) -> None:
@@ -183,53 +186,46 @@ def test_migration_0014_turns_link_rows_into_the_same_blocks(db_url: str) -> Non
     assert set(got.visit_a.tolist()) == {10} and set(got.visit_b.tolist()) == {11}
 
 
-def _reference_bodies(
-    site: int, va: int, vb: int, a: np.ndarray, b: np.ndarray, iou: np.ndarray, d: np.ndarray
-):  # type: ignore[no-untyped-def]
-    """Block by block, the plainest encoding: each block's links and offsets taken one block at a
-    time, grouped by block length in block order (what ``encode_blocks`` must send)."""
-    from service.db.link_blocks import _encode
-
-    cuts = block_bounds(a, b)
-    per_length: dict[int, list[bytes]] = {}
-    for i, (s, e) in enumerate(itertools.pairwise(cuts)):
-        rows = {
-            "site_id": np.array([site]),
-            "visit_a": np.array([va]),
-            "visit_b": np.array([vb]),
-            "block": np.array([i]),
-            "view_a0": a[s : s + 1],
-            "view_a1": a[e - 1 : e],
-            "view_b0": np.array([b[s:e].min()]),
-            "view_b1": np.array([b[s:e].max()]),
-            "n": np.array([e - s]),
-            "max_distance_m": np.array([d[s:e].max()]),
-        }
-        arrays = {
-            "a_off": (a[s:e] - a[s])[None],
-            "b_off": (b[s:e] - b[s:e].min())[None],
-            "iou": iou[s:e][None],
-            "distance_m": d[s:e][None],
-        }
-        per_length.setdefault(int(e - s), []).append(_encode(rows, arrays, int(e - s)))
-    return len(cuts) - 1, [b"".join(per_length[n]) for n in sorted(per_length)]
-
-
-@pytest.mark.parametrize("sparse", [False, True])
-def test_encode_blocks_sends_what_block_by_block_encoding_sends(sparse: bool) -> None:
-    from service.db.link_blocks import encode_blocks
-
-    rng = np.random.default_rng(11)
-    if sparse:  # ids far apart: spans force cuts, so blocks of one length are not consecutive
-        a = np.sort(rng.integers(0, 10**6, 4000)).astype(np.int64)
-        b = rng.integers(0, 10**10, 4000).astype(np.int64)
-    else:  # a visit pair's ids: full blocks of 360 and a shorter last one
-        a = np.repeat(np.arange(100, 1100, dtype=np.int64), 7)
-        b = (5000 + np.sort(rng.integers(0, 3000, (1000, 7)), axis=1)).ravel()
+def test_encoded_views_are_what_postgis_writes_and_reads(db_url: str) -> None:
+    """A block's ``views_twkb`` is byte for byte PostGIS's ``ST_AsTWKB`` of the multipoint of its
+    (view_a, view_b), and ``iou_distance`` the doubles of each link, big-endian."""
+    rng = np.random.default_rng(12)
+    a = np.sort(rng.integers(10**6, 10**6 + 3000, 2000)).astype(np.int64)
+    b = rng.integers(0, 10**10, 2000).astype(np.int64)
     order = np.lexsort((b, a))
     a, b = a[order], b[order]
     iou, d = rng.random(len(a)), rng.random(len(a)) * 4
-    m, bodies = encode_blocks(5, 1, 2, a, b, iou, d)
-    want_m, want = _reference_bodies(5, 1, 2, a, b, iou, d)
-    assert m == want_m and len(bodies) == len(want) >= 2
-    assert bodies == want
+    engine = create_engine(db_url)
+    with engine.begin() as conn:
+        m = write_blocks(conn, 96, 1, 2, a, b, iou, d)
+        rows = conn.execute(
+            text(
+                "SELECT k.block, k.n, k.views_twkb, k.iou_distance, (SELECT ST_AsTWKB(ST_Multi(ST_Collect("
+                "ST_MakePoint(u.view_a, u.view_b) ORDER BY u.ord)), 0) FROM link_block_links(k.n, k.views_twkb, "
+                "k.iou_distance) u) AS postgis FROM link_blocks k WHERE site_id = 96 ORDER BY block"
+            )
+        ).all()
+    engine.dispose()
+    assert len(rows) == m > 1
+    cuts = block_bounds(a, b)
+    for r, (s, e) in zip(rows, itertools.pairwise(cuts), strict=True):
+        assert r.n == e - s and bytes(r.views_twkb) == bytes(r.postgis)
+        values = np.empty((e - s, 2), dtype=">f8")
+        values[:, 0], values[:, 1] = iou[s:e], d[s:e]
+        assert bytes(r.iou_distance) == values.tobytes()
+
+
+def test_a_one_link_block_unrolls_too(db_url: str) -> None:
+    engine = create_engine(db_url)
+    with engine.begin() as conn:
+        write_blocks(conn, 97, 1, 2, np.array([7]), np.array([9]), np.array([0.25]), np.array([1.5]))
+        row = conn.execute(
+            text("SELECT view_a, view_b, iou, distance_m, ord FROM links WHERE site_id = 97")
+        ).all()
+        conn.execute(text("DELETE FROM link_blocks WHERE site_id = 97"))
+    engine.dispose()
+    assert [tuple(r) for r in row] == [(7, 9, 0.25, 1.5, 1)]
+
+
+def test_encode_blocks_of_no_links_is_nothing() -> None:
+    assert encode_blocks(1, 1, 2, *(np.zeros(0) for _ in range(4))) == (0, b"")

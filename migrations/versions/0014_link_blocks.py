@@ -10,18 +10,15 @@ line and uncompressed: one block per page, no TOAST chunks.
 A GiST index on the block's view_a range finds the blocks of a camera (the OGC API's links by
 bbox). ``links`` becomes a view that unrolls the blocks (one row per link, with the block's bounds for
 pruning), so SQL readers (the OGC API, counts, reports) keep their shape. Existing links are
-converted pair by pair, in stored order.
+converted pair by pair, in stored order. (Migration 0019 replaced the arrays by bytes.)
 
 Revision ID: 0014
 Revises: 0011
 """
 
-import numpy as np
 import sqlalchemy as sa
 from alembic import op
 from sqlalchemy.dialects.postgresql import ARRAY
-
-from service.db.link_blocks import write_blocks
 
 revision = "0014"
 down_revision = "0011"
@@ -65,27 +62,27 @@ def upgrade() -> None:
     op.execute(
         "CREATE INDEX link_blocks_a_range ON link_blocks USING gist (int8range(view_a0, view_a1, '[]'))"
     )
-    conn = op.get_bind()
-    pairs = conn.execute(sa.text("SELECT DISTINCT site_id, visit_a, visit_b FROM links")).all()
-    for site_id, va, vb in pairs:
-        rows = conn.execute(
-            sa.text(
-                "SELECT view_a, view_b, iou, distance_m FROM links WHERE site_id = :s AND visit_a = :a "
-                "AND visit_b = :b ORDER BY view_a, view_b"
-            ),
-            {"s": site_id, "a": va, "b": vb},
-        ).all()
-        cols = list(zip(*rows, strict=True))
-        write_blocks(
-            conn,
-            site_id,
-            va,
-            vb,
-            np.array(cols[0], dtype=np.int64),
-            np.array(cols[1], dtype=np.int64),
-            np.array(cols[2], dtype=np.float64),
-            np.array(cols[3], dtype=np.float64),
+    # Existing links, pair by pair in (view_a, view_b) order, in blocks of 360 (this migration's
+    # own SQL: the service's writer has since moved to migration 0019's format). A block whose
+    # view_a span does not fit int2 fails the migration loudly ("smallint out of range").
+    op.execute(
+        """WITH r AS (
+          SELECT l.*, (row_number() OVER (PARTITION BY site_id, visit_a, visit_b ORDER BY view_a, view_b) - 1)
+                 AS i FROM links l
+        ), g AS (
+          SELECT r.*, i / 360 AS blk FROM r
+        ), m AS (
+          SELECT g.*, min(view_a) OVER w AS a0, min(view_b) OVER w AS b0
+          FROM g WINDOW w AS (PARTITION BY site_id, visit_a, visit_b, blk)
         )
+        INSERT INTO link_blocks (site_id, visit_a, visit_b, block, view_a0, view_a1, view_b0, view_b1, n,
+                                 max_distance_m, a_off, b_off, iou, distance_m)
+        SELECT site_id, visit_a, visit_b, blk, min(a0), max(view_a), min(b0), max(view_b), count(*),
+               max(distance_m), array_agg((view_a - a0)::int2 ORDER BY i),
+               array_agg((view_b - b0)::int4 ORDER BY i), array_agg(iou ORDER BY i),
+               array_agg(distance_m ORDER BY i)
+        FROM m GROUP BY site_id, visit_a, visit_b, blk"""
+    )
     op.drop_table("links")
     op.execute(LINKS_VIEW)
 

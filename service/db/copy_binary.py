@@ -117,30 +117,6 @@ def float8_array_column(
     return BinaryColumn(matrix[keep], lengths)
 
 
-# element type of a one-dimensional array: (type OID, big-endian numpy code, bytes)
-ARRAY_ELEMENTS = {"int2": (21, ">i2", 2), "int4": (23, ">i4", 4), "float8": (FLOAT8_OID, ">f8", 8)}
-
-
-def array_elements(blob: bytes, counts: np.ndarray, kind: str) -> np.ndarray:
-    """The elements of one-dimensional arrays in ``array_send`` form, back to back, concatenated:
-    ``counts[i]`` elements in the i-th, no NULLs (kind int2, int4 or float8).
-
-    An array is a 20-byte header, then its elements as (4-byte length, value); with the headers
-    cut out, the rest is one run of equal-sized (length, value) records, read as a structured
-    view (a byte index per element byte, as before, took 4-8× as long: ~30 ms of a 215k-link read).
-    """
-    _, code, size = ARRAY_ELEMENTS[kind]
-    counts = np.asarray(counts, dtype=np.int64)
-    data = np.frombuffer(blob, dtype=np.uint8)
-    lengths = 20 + counts * (4 + size)
-    if int(lengths.sum()) != data.size:
-        raise ValueError("array data does not match the element counts")
-    starts = np.cumsum(lengths) - lengths
-    body = np.ones(data.size, dtype=bool)
-    body[(starts[:, None] + np.arange(20)[None, :]).ravel()] = False
-    return data[body].view(np.dtype([("length", ">i4"), ("value", code)]))["value"]
-
-
 def text_column(values: Sequence[str | None]) -> BinaryColumn:
     """A ``text`` column (UTF-8); ``None`` → NULL."""
     return bytes_column([None if v is None else v.encode() for v in values])

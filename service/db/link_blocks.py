@@ -1,17 +1,26 @@
-"""The compact storage of links: blocks of up to 360 links of one visit pair (docs/architecture.md,
-"Link storage").
+"""The compact storage of links: blocks of one visit pair's consecutive links, one block per 8 kB
+page (docs/architecture.md, "Link storage").
 
 A row of ``link_blocks`` holds consecutive links of the pair in their stored order (view_a, then
-view_b) as four arrays: ``a_off`` (int2, view_a minus the block's first view_a), ``b_off`` (int4,
-view_b minus the block's smallest view_b), ``iou`` and ``distance_m`` (float8, exactly the
-computed doubles). That is 22 bytes a link; a full block is 8,104 bytes, one row per 8 kB page,
-kept in line (``toast_tuple_target = 8160``, so nothing is compressed or moved out), so a stored
-link costs ~23 bytes on disk with its indexes included, against ~126 for a row per link.
+view_b) in two ``bytea`` columns:
+
+- ``views_twkb``: the links' (view_a, view_b) as a TWKB multipoint of precision 0
+  (:mod:`service.db.twkb`; PostGIS's ``ST_GeomFromTWKB`` reads it): zigzag varints of the deltas
+  from the previous link, so a sorted pair's two view ids take ~3 bytes;
+- ``iou_distance``: each link's IoU and horizontal camera distance, exactly the computed doubles,
+  big-endian and interleaved: the coordinates of a WKB LineString (or Point, for one link).
+
+Blocks are cut by bytes (:func:`block_bounds`): a block fills a page but stays under
+``toast_tuple_target = 8160``, so it is kept in line, uncompressed, and a stored link costs
+~20 bytes on disk with its indexes included, against ~126 for a row per link. PostgreSQL sends
+a column of blocks as their bytes back to back (no per-element ``send`` function, as arrays
+have), which numpy takes apart without a Python loop.
 
 The block's bounds (first and last view_a, smallest and largest view_b) and its longest camera
 distance are columns, so a view's links and the OGC API's longest link read the blocks that can
-hold them. The ``links`` view (migration 0014) unrolls the blocks into one row per link for SQL
-readers; ``min_iou`` stays a query-time filter on the exact stored IoU.
+hold them. The ``links`` view (migration 0019, through the SQL function ``link_block_links``)
+unrolls the blocks into one row per link for SQL readers; ``min_iou`` stays a query-time filter
+on the exact stored IoU.
 """
 
 from __future__ import annotations
@@ -22,37 +31,50 @@ import numpy as np
 from sqlalchemy import Connection, text
 
 from service.db.copy import driver_connection
-from service.db.copy_binary import ARRAY_ELEMENTS, array_elements, copy_encoded, record_bytes
+from service.db.copy_binary import copy_encoded
+from service.db.twkb import decode_multipoints, encode_multipoints, varint_lengths, zigzag
 
-BLOCK_LINKS = 360  # tuple header 24 + columns 64 + 4 array headers 96 + 22·360 = 8,104 ≤ 8,160
-A_SPAN = 2**15 - 1  # view_a - view_a0 fits int2
-B_SPAN = 2**31 - 1  # view_b - view_b0 fits int4
+# A block row: tuple header 24, fixed columns 64 (to offset 88), then two bytea of 4-byte header
+# each (3 bytes of alignment at most between them). It must stay ≤ toast_tuple_target (8160).
+ROW_BYTES = 8160
+_FIXED_ROW_BYTES = 88 + 4 + 3 + 4
+BLOCK_BYTES = ROW_BYTES - _FIXED_ROW_BYTES  # the two columns' data: 8,061 bytes
+VALUE_BYTES = 16  # IoU and distance, two doubles
+_FIRST_POINT_BYTES = 20  # the most a block's first point (deltas from (0, 0)) can take
+# links in a full block of a visit pair (~3 bytes of view deltas a link), and what PostgreSQL's
+# planner assumes a block unrolls to (ST_DumpPoints' declared 1,000 rows): the OGC API scales the
+# planner's estimates of the ``links`` view by their ratio
+TYPICAL_BLOCK_LINKS = BLOCK_BYTES // (VALUE_BYTES + 3)
+PLANNER_BLOCK_LINKS = 1000
 
 
-def block_bounds(view_a: np.ndarray, view_b: np.ndarray, size: int = BLOCK_LINKS) -> np.ndarray:
+def link_costs(view_a: np.ndarray, view_b: np.ndarray) -> np.ndarray:
+    """Bytes of each link in a block that does not start with it: its values and the varints of
+    its view deltas from the link before."""
+    dx = zigzag(np.diff(np.asarray(view_a, dtype=np.int64), prepend=0))
+    dy = zigzag(np.diff(np.asarray(view_b, dtype=np.int64), prepend=0))
+    return VALUE_BYTES + varint_lengths(dx) + varint_lengths(dy)
+
+
+def block_bounds(view_a: np.ndarray, view_b: np.ndarray, block_bytes: int = BLOCK_BYTES) -> np.ndarray:
     """Start indices of the blocks of links sorted by (view_a, view_b), and the end as last element.
 
-    A block holds at most ``size`` links, and its view_a and view_b spans fit the offsets' types;
-    blocks are cut every ``size`` links unless a span forces an earlier cut.
+    Each block takes as many links as fit in ``block_bytes``: its multipoint's header (type,
+    metadata and a count of up to 3 bytes), its first point at the most a point can take, and the
+    others at their delta's cost. One Python step per block (a pair of 200k links has ~550).
     """
     n = len(view_a)
-    starts = np.arange(0, n, size, dtype=np.int64)
     if n == 0:
         return np.zeros(1, dtype=np.int64)
-    a_span = view_a[np.minimum(starts + size, n) - 1] - view_a[starts]
-    b_span = np.maximum.reduceat(view_b, starts) - np.minimum.reduceat(view_b, starts)
-    if np.all(a_span <= A_SPAN) and np.all(b_span <= B_SPAN):
-        return np.append(starts, n)
-    cuts, i = [0], 0  # rare (sparse view ids): grow each block link by link
-    while i < n:
-        j, lo, hi = i, view_b[i], view_b[i]
-        while j < n and j - i < size and view_a[j] - view_a[i] <= A_SPAN:
-            lo, hi = min(lo, view_b[j]), max(hi, view_b[j])
-            if hi - lo > B_SPAN:
-                break
-            j += 1
-        cuts.append(j)
-        i = j
+    cost = link_costs(view_a, view_b)
+    before = np.concatenate([[0], np.cumsum(cost)])  # before[i]: bytes of links 0..i-1
+    room = block_bytes - 5 - VALUE_BYTES - _FIRST_POINT_BYTES  # for the links after the first
+    cuts, s = [0], 0
+    while s < n:
+        # the largest e with before[e] - before[s + 1] <= room (links s+1 .. e-1 after the first)
+        e = int(np.searchsorted(before, before[s + 1] + room, side="right")) - 1
+        s = max(min(e, n), s + 1)
+        cuts.append(s)
     return np.asarray(cuts, dtype=np.int64)
 
 
@@ -62,38 +84,26 @@ _HEAD_FIELDS = [
     ("n", ">i4"),
     ("max_distance_m", ">f8"),
 ]
-_ARRAYS = (("a_off", "int2"), ("b_off", "int4"), ("iou", "float8"), ("distance_m", "float8"))
-_NAMES = tuple(name for name, _ in (*_HEAD_FIELDS, *_ARRAYS))  # the COPY's columns, in order
+_NAMES = (*(name for name, _ in _HEAD_FIELDS), "views_twkb", "iou_distance")  # the COPY's columns, in order
 
 
-def _row_dtype(n: int) -> np.dtype:  # type: ignore[type-arg]
-    """A COPY BINARY tuple of a block of ``n`` links, as one packed structured dtype: the field
-    count, each head field with its length, each array in ``array_send`` form with its length."""
-    fields: list[tuple[str, object] | tuple[str, object, tuple[int]]] = [("nfields", ">i2")]
+def _head_dtype() -> np.dtype:  # type: ignore[type-arg]
+    """A COPY BINARY tuple up to the ``views_twkb`` bytes: the field count, each head field with
+    its length, and the length of ``views_twkb``."""
+    fields: list[tuple[str, str]] = [("nfields", ">i2")]
     for name, code in _HEAD_FIELDS:
         fields += [(f"{name}_len", ">i4"), (name, code)]
-    for name, kind in _ARRAYS:
-        code = ARRAY_ELEMENTS[kind][1]
-        fields += [(f"{name}_len", ">i4"), (f"{name}_head", ">i4", (5,))]  # ndim, hasnull, oid, dim, lb
-        fields += [(name, np.dtype([("len", ">i4"), ("v", code)]), (n,))]
-    return np.dtype(fields)  # type: ignore[arg-type]
+    fields.append(("views_twkb_len", ">i4"))
+    return np.dtype(fields)
 
 
-def _encode(rows: dict[str, np.ndarray], arrays: dict[str, np.ndarray], n: int) -> memoryview:
-    """Blocks of exactly ``n`` links each (``arrays`` are (blocks, n)) as COPY BINARY tuples."""
-    m = len(rows["block"])
-    rec = np.empty(m, dtype=_row_dtype(n))
-    rec["nfields"] = len(_NAMES)
-    for name, code in _HEAD_FIELDS:
-        rec[f"{name}_len"] = np.dtype(code).itemsize
-        rec[name] = rows[name]
-    for name, kind in _ARRAYS:
-        oid, _, size = ARRAY_ELEMENTS[kind]
-        rec[f"{name}_len"] = 20 + n * (4 + size)
-        rec[f"{name}_head"] = (1, 0, oid, n, 1)
-        rec[name]["len"] = size
-        rec[name]["v"] = arrays[name]
-    return record_bytes(rec)
+_HEAD_DTYPE = _head_dtype()
+
+
+def _place(out: np.ndarray, data: np.ndarray, at: np.ndarray, lengths: np.ndarray) -> None:
+    """Copy runs of ``data`` (``lengths`` bytes each, back to back) to ``out`` at offsets ``at``."""
+    first = np.cumsum(lengths) - lengths
+    out[np.repeat(at - first, lengths) + np.arange(data.size)] = data
 
 
 def encode_blocks(
@@ -104,50 +114,52 @@ def encode_blocks(
     view_b: np.ndarray,
     iou: np.ndarray,
     distance_m: np.ndarray,
-) -> tuple[int, list[memoryview]]:
+) -> tuple[int, bytes]:
     """A pair's links (sorted by view_a, view_b) as COPY BINARY tuples of ``link_blocks``: the
-    number of blocks and the bodies, one per block length.
+    number of blocks and their tuples back to back.
 
-    Blocks of equal length are encoded together, each group as one structured numpy array (no
-    per-row or per-element Python); a pair usually has two lengths, 360 and its last block's. A
-    group of consecutive blocks (all of them, unless a span forced a cut) reads its links as a
-    slice reshaped to (blocks, length), and each block's offsets are its links minus the block's
-    first view_a and smallest view_b, broadcast: no gather of the links through an index array.
+    Every part is encoded for all blocks at once (the views as one run of multipoints, the
+    values as one big-endian array) and scattered into the tuples by index: no per-block or
+    per-link Python beyond :func:`block_bounds`.
     """
     view_a, view_b = np.asarray(view_a, dtype=np.int64), np.asarray(view_b, dtype=np.int64)
     iou, distance_m = np.asarray(iou, dtype=np.float64), np.asarray(distance_m, dtype=np.float64)
     if len(view_a) == 0:
-        return 0, []
+        return 0, b""
     cuts = block_bounds(view_a, view_b)
     starts, counts = cuts[:-1], np.diff(cuts)
     m = len(starts)
-    a0, b0 = view_a[starts], np.minimum.reduceat(view_b, starts)
-    rows = {
-        "site_id": np.full(m, site_id),
-        "visit_a": np.full(m, visit_a),
-        "visit_b": np.full(m, visit_b),
+    views, views_len = encode_multipoints(view_a, view_b, starts)
+    values = np.empty((len(view_a), 2), dtype=">f8")
+    values[:, 0], values[:, 1] = iou, distance_m
+    values_len = VALUE_BYTES * counts
+    head = np.empty(m, dtype=_HEAD_DTYPE)
+    head["nfields"] = len(_NAMES)
+    columns = {
+        "site_id": site_id,
+        "visit_a": visit_a,
+        "visit_b": visit_b,
         "block": np.arange(m),
-        "view_a0": a0,
+        "view_a0": view_a[starts],
         "view_a1": view_a[cuts[1:] - 1],
-        "view_b0": b0,
+        "view_b0": np.minimum.reduceat(view_b, starts),
         "view_b1": np.maximum.reduceat(view_b, starts),
         "n": counts,
         "max_distance_m": np.maximum.reduceat(distance_m, starts),
     }
-    links = {"a_off": view_a, "b_off": view_b, "iou": iou, "distance_m": distance_m}
-    bodies = []
-    for n in np.unique(counts):
-        sel = np.flatnonzero(counts == n)
-        k, first = len(sel), int(starts[sel[0]])
-        if np.array_equal(starts[sel], first + n * np.arange(k)):  # consecutive: a slice
-            group = {name: v[first : first + k * n].reshape(k, n) for name, v in links.items()}
-        else:
-            members = (starts[sel][:, None] + np.arange(n)[None, :]).ravel()
-            group = {name: v[members].reshape(k, n) for name, v in links.items()}
-        group["a_off"] = group["a_off"] - a0[sel][:, None]
-        group["b_off"] = group["b_off"] - b0[sel][:, None]
-        bodies.append(_encode({name: v[sel] for name, v in rows.items()}, group, int(n)))
-    return m, bodies
+    for name, code in _HEAD_FIELDS:
+        head[f"{name}_len"] = np.dtype(code).itemsize
+        head[name] = columns[name]
+    head["views_twkb_len"] = views_len
+    tuple_len = _HEAD_DTYPE.itemsize + views_len + 4 + values_len
+    at = np.cumsum(tuple_len) - tuple_len
+    out = np.empty(int(tuple_len.sum()), dtype=np.uint8)
+    _place(out, head.view(np.uint8), at, np.full(m, _HEAD_DTYPE.itemsize))
+    _place(out, views, at + _HEAD_DTYPE.itemsize, views_len)
+    after_views = at + _HEAD_DTYPE.itemsize + views_len
+    _place(out, values_len.astype(">i4").view(np.uint8), after_views, np.full(m, 4))
+    _place(out, values.view(np.uint8).ravel(), after_views + 4, values_len)
+    return m, out.tobytes()
 
 
 def write_blocks(
@@ -162,9 +174,9 @@ def write_blocks(
 ) -> int:
     """COPY a pair's links (sorted by view_a, view_b) as blocks (:func:`encode_blocks`); returns
     the number of blocks."""
-    m, bodies = encode_blocks(site_id, visit_a, visit_b, view_a, view_b, iou, distance_m)
+    m, body = encode_blocks(site_id, visit_a, visit_b, view_a, view_b, iou, distance_m)
     if m:
-        copy_encoded(conn, "link_blocks", _NAMES, bodies)
+        copy_encoded(conn, "link_blocks", _NAMES, [body])
     return m
 
 
@@ -200,20 +212,18 @@ class StoredLinks:
         )
 
 
-_HEAD = np.dtype([("visit_a", ">i4"), ("visit_b", ">i4"), ("a0", ">i8"), ("b0", ">i8"), ("n", ">i4")])
+_HEAD = np.dtype([("visit_a", ">i4"), ("visit_b", ">i4"), ("n", ">i4")])
 
 
 def read_blocks(conn: Connection, where_sql: str, params: tuple[object, ...]) -> StoredLinks:
     """The links of the blocks selected by ``where_sql`` (over ``link_blocks``; ours, with psycopg
     placeholders), in (visit_a, visit_b, block) order. The server sends each column's blocks as
-    one bytea (``array_send`` back to back), which numpy takes apart without a Python loop."""
+    one bytea, their stored bytes back to back."""
     order = "ORDER BY visit_a, visit_b, block"
     sql = (
-        f"SELECT string_agg(int4send(visit_a) || int4send(visit_b) || int8send(view_a0) || "
-        f"int8send(view_b0) || int4send(n), ''::bytea {order}), "
-        f"string_agg(array_send(a_off), ''::bytea {order}), string_agg(array_send(b_off), ''::bytea {order}), "
-        f"string_agg(array_send(iou), ''::bytea {order}), "
-        f"string_agg(array_send(distance_m), ''::bytea {order}) FROM link_blocks WHERE {where_sql}"
+        f"SELECT string_agg(int4send(visit_a) || int4send(visit_b) || int4send(n), ''::bytea {order}), "
+        f"string_agg(views_twkb, ''::bytea {order}), string_agg(iou_distance, ''::bytea {order}) "
+        f"FROM link_blocks WHERE {where_sql}"
     )
     pg = driver_connection(conn)
     with pg.cursor(binary=True) as cur:
@@ -222,12 +232,15 @@ def read_blocks(conn: Connection, where_sql: str, params: tuple[object, ...]) ->
     assert row is not None
     head = np.frombuffer(row[0] or b"", dtype=_HEAD)
     counts = head["n"].astype(np.int64)
-    rep = lambda x: np.repeat(x.astype(np.int64), counts)  # noqa: E731
+    view_a, view_b = decode_multipoints(row[1] or b"", counts)
+    values = np.frombuffer(row[2] or b"", dtype=">f8").reshape(-1, 2).astype(np.float64)
+    if len(values) != len(view_a):
+        raise ValueError("link blocks whose values do not match their views")
     return StoredLinks(
-        rep(head["visit_a"]),
-        rep(head["visit_b"]),
-        rep(head["a0"]) + array_elements(row[1] or b"", counts, "int2"),
-        rep(head["b0"]) + array_elements(row[2] or b"", counts, "int4"),
-        array_elements(row[3] or b"", counts, "float8").astype(np.float64),
-        array_elements(row[4] or b"", counts, "float8").astype(np.float64),
+        np.repeat(head["visit_a"].astype(np.int64), counts),
+        np.repeat(head["visit_b"].astype(np.int64), counts),
+        view_a,
+        view_b,
+        values[:, 0].copy(),
+        values[:, 1].copy(),
     )

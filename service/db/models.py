@@ -22,7 +22,6 @@ from sqlalchemy import (
     Index,
     Integer,
     LargeBinary,
-    SmallInteger,
     String,
     Text,
     UniqueConstraint,
@@ -136,9 +135,9 @@ class Footprint(Base):
 
 
 class LinkBlock(Base):
-    """Up to 360 footprint links of an unordered visit pair (``visit_a < visit_b``) as arrays, in
-    (view_a, view_b) order (service/db/link_blocks.py). The ``links`` view (migration 0014) shows
-    them as one row per link; the migration sets ``toast_tuple_target = 8160`` so blocks stay in line."""
+    """A page's worth of footprint links of an unordered visit pair (``visit_a < visit_b``) in
+    (view_a, view_b) order, as bytes (service/db/link_blocks.py). The ``links`` view (migration
+    0019) shows them as one row per link; ``toast_tuple_target = 8160`` keeps blocks in line."""
 
     __tablename__ = "link_blocks"
     site_id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -151,10 +150,8 @@ class LinkBlock(Base):
     view_b1: Mapped[int] = mapped_column(BigInteger)  # largest view_b
     n: Mapped[int] = mapped_column(Integer)
     max_distance_m: Mapped[float] = mapped_column(Float)
-    a_off: Mapped[list[int]] = mapped_column(ARRAY(SmallInteger))  # view_a - view_a0
-    b_off: Mapped[list[int]] = mapped_column(ARRAY(Integer))  # view_b - view_b0
-    iou: Mapped[list[float]] = mapped_column(ARRAY(Float))
-    distance_m: Mapped[list[float]] = mapped_column(ARRAY(Float))  # horizontal camera distance
+    views_twkb: Mapped[bytes] = mapped_column(LargeBinary)  # (view_a, view_b) as a TWKB multipoint
+    iou_distance: Mapped[bytes] = mapped_column(LargeBinary)  # IoU, horizontal camera distance: doubles
 
 
 class LinkPair(Base):

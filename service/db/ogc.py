@@ -31,7 +31,7 @@ from typing import Any
 
 from sqlalchemy import Connection, text
 
-from service.db.link_blocks import BLOCK_LINKS
+from service.db.link_blocks import PLANNER_BLOCK_LINKS, TYPICAL_BLOCK_LINKS
 from service.domain.ogc_collections import COLLECTIONS
 
 DEFAULT_EXACT_COUNT_LIMIT = 100_000
@@ -85,7 +85,7 @@ class Source:
 
 
 def _links_source() -> Source:
-    """The links collection over the ``links`` view (migration 0014), which unrolls the stored
+    """The links collection over the ``links`` view (migration 0019), which unrolls the stored
     blocks into a row per link: the one place the OGC API reads link storage.
 
     Links are stored once per unordered visit pair (``visit_a < visit_b``), in (view_a, view_b)
@@ -127,17 +127,14 @@ def _links_source() -> Source:
         block_columns=frozenset(
             {"l.site_id", "l.visit_a", "l.visit_b", "l.view_a0", "l.view_a1", "l.view_b0", "l.view_b1"}
         ),
-        estimate_scale=BLOCK_LINKS / 10,
+        estimate_scale=TYPICAL_BLOCK_LINKS / PLANNER_BLOCK_LINKS,
         camera_from_sql=(
-            "views a JOIN LATERAL (SELECT k.site_id, k.visit_a, k.visit_b, k.block, p.lo - 1 + u.i AS ord, "
-            "a.id AS view_a, k.view_b0 + u.b AS view_b, u.iou, u.distance_m, "
-            "k.view_a0, k.view_a1, k.view_b0, k.view_b1 FROM link_blocks k "
-            # a block's a_off is sorted: camera a's links are the slice of its offset's positions
-            "CROSS JOIN LATERAL (SELECT array_position(k.a_off, (a.id - k.view_a0)::int2) AS lo, "
-            "cardinality(array_positions(k.a_off, (a.id - k.view_a0)::int2)) AS cnt) p "
-            "CROSS JOIN LATERAL unnest(k.b_off[p.lo:p.lo + p.cnt - 1], k.iou[p.lo:p.lo + p.cnt - 1], "
-            "k.distance_m[p.lo:p.lo + p.cnt - 1]) WITH ORDINALITY AS u(b, iou, distance_m, i) "
-            "WHERE k.site_id = a.site_id AND int8range(k.view_a0, k.view_a1, '[]') @> a.id) l ON true "
+            "views a JOIN LATERAL (SELECT k.site_id, k.visit_a, k.visit_b, k.block, u.ord, "
+            "u.view_a, u.view_b, u.iou, u.distance_m, k.view_a0, k.view_a1, k.view_b0, k.view_b1 "
+            # the blocks whose view_a range holds camera a (GiST), unrolled, camera a's links kept
+            "FROM link_blocks k CROSS JOIN LATERAL link_block_links(k.n, k.views_twkb, k.iou_distance) u "
+            "WHERE k.site_id = a.site_id AND int8range(k.view_a0, k.view_a1, '[]') @> a.id "
+            "AND u.view_a = a.id) l ON true "
             "JOIN views b ON b.site_id = l.site_id AND b.id = l.view_b"
         ),
         filters={
