@@ -100,12 +100,6 @@ def _head_dtype() -> np.dtype:  # type: ignore[type-arg]
 _HEAD_DTYPE = _head_dtype()
 
 
-def _place(out: np.ndarray, data: np.ndarray, at: np.ndarray, lengths: np.ndarray) -> None:
-    """Copy runs of ``data`` (``lengths`` bytes each, back to back) to ``out`` at offsets ``at``."""
-    first = np.cumsum(lengths) - lengths
-    out[np.repeat(at - first, lengths) + np.arange(data.size)] = data
-
-
 def encode_blocks(
     site_id: int,
     visit_a: int,
@@ -119,8 +113,8 @@ def encode_blocks(
     number of blocks and their tuples back to back.
 
     Every part is encoded for all blocks at once (the views as one run of multipoints, the
-    values as one big-endian array) and scattered into the tuples by index: no per-block or
-    per-link Python beyond :func:`block_bounds`.
+    values as one big-endian array); the tuples are then joined from slices, four a block: no
+    per-link Python.
     """
     view_a, view_b = np.asarray(view_a, dtype=np.int64), np.asarray(view_b, dtype=np.int64)
     iou, distance_m = np.asarray(iou, dtype=np.float64), np.asarray(distance_m, dtype=np.float64)
@@ -151,15 +145,23 @@ def encode_blocks(
         head[f"{name}_len"] = np.dtype(code).itemsize
         head[name] = columns[name]
     head["views_twkb_len"] = views_len
-    tuple_len = _HEAD_DTYPE.itemsize + views_len + 4 + values_len
-    at = np.cumsum(tuple_len) - tuple_len
-    out = np.empty(int(tuple_len.sum()), dtype=np.uint8)
-    _place(out, head.view(np.uint8), at, np.full(m, _HEAD_DTYPE.itemsize))
-    _place(out, views, at + _HEAD_DTYPE.itemsize, views_len)
-    after_views = at + _HEAD_DTYPE.itemsize + views_len
-    _place(out, values_len.astype(">i4").view(np.uint8), after_views, np.full(m, 4))
-    _place(out, values.view(np.uint8).ravel(), after_views + 4, values_len)
-    return m, out.tobytes()
+    # the tuples, each its head, views and values: slices joined once (a byte-wise scatter of
+    # the values took ten times as long)
+    head_bytes = memoryview(head.view(np.uint8)).cast("B")
+    views_bytes, values_bytes = memoryview(views).cast("B"), memoryview(values.view(np.uint8).ravel())
+    views_at = (np.cumsum(views_len) - views_len).tolist()
+    lengths_be = memoryview(values_len.astype(">i4").view(np.uint8))
+    h = _HEAD_DTYPE.itemsize
+    parts: list[memoryview] = []
+    for j, (v0, vn, n) in enumerate(zip(views_at, views_len.tolist(), counts.tolist(), strict=True)):
+        f0 = VALUE_BYTES * int(starts[j])
+        parts += (
+            head_bytes[j * h : (j + 1) * h],
+            views_bytes[v0 : v0 + vn],
+            lengths_be[4 * j : 4 * j + 4],
+            values_bytes[f0 : f0 + VALUE_BYTES * n],
+        )
+    return m, b"".join(parts)
 
 
 def write_blocks(

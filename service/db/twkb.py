@@ -34,20 +34,27 @@ def unzigzag(u: np.ndarray) -> np.ndarray:
 
 def varint_lengths(u: np.ndarray) -> np.ndarray:
     """Bytes of each unsigned value as a varint (1 to 10)."""
-    u = np.asarray(u, dtype=np.uint64)
-    return 1 + (u[:, None] >= _GROUPS[None, :]).sum(axis=1)
+    return 1 + np.searchsorted(_GROUPS, np.asarray(u, dtype=np.uint64), side="right")
 
 
 def encode_varints(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The varints of unsigned values back to back (uint8), and each value's byte length."""
+    """The varints of unsigned values back to back (uint8), and each value's byte length.
+
+    Each value's 7-bit groups fill a row of a (values, longest) matrix, with the high bit on all
+    but its last; the rows' used bytes, read row-major, are the stream."""
     u = np.asarray(u, dtype=np.uint64)
     lengths = varint_lengths(u)
-    value = np.repeat(u, lengths)
-    first = np.cumsum(lengths) - lengths
-    k = np.arange(value.size, dtype=np.int64) - np.repeat(first, lengths)  # byte index in its value
-    more = k < np.repeat(lengths, lengths) - 1
-    data = ((value >> (7 * k).astype(np.uint64)) & np.uint64(0x7F)) | (more.astype(np.uint64) << np.uint64(7))
-    return data.astype(np.uint8), lengths
+    if u.size == 0:
+        return np.zeros(0, dtype=np.uint8), lengths
+    longest = int(lengths.max())
+    groups = np.empty((u.size, longest), dtype=np.uint8)
+    for k in range(longest):  # one column per 7-bit group: whole-array operations, no fancy index
+        column = (u >> np.uint64(7 * k)) & np.uint64(0x7F)
+        if k < longest - 1:
+            column |= (lengths > k + 1).astype(np.uint64) << np.uint64(7)
+        groups[:, k] = column
+    used = np.arange(longest)[None, :] < lengths[:, None]
+    return groups.ravel()[used.ravel()], lengths
 
 
 def decode_varints(data: np.ndarray) -> np.ndarray:
