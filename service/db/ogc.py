@@ -129,12 +129,17 @@ def _links_source() -> Source:
         ),
         estimate_scale=TYPICAL_BLOCK_LINKS / PLANNER_BLOCK_LINKS,
         camera_from_sql=(
-            "views a JOIN LATERAL (SELECT k.site_id, k.visit_a, k.visit_b, k.block, u.ord, "
-            "u.view_a, u.view_b, u.iou, u.distance_m, k.view_a0, k.view_a1, k.view_b0, k.view_b1 "
-            # the blocks whose view_a range holds camera a (GiST), unrolled, camera a's links kept
-            "FROM link_blocks k CROSS JOIN LATERAL link_block_links(k.n, k.views_twkb, k.iou_distance) u "
-            "WHERE k.site_id = a.site_id AND int8range(k.view_a0, k.view_a1, '[]') @> a.id "
-            "AND u.view_a = a.id) l ON true "
+            # the blocks holding a camera in the grown box (camera index, then the GiST index of
+            # view_a ranges), each unrolled once however many of its cameras are in the box
+            "(SELECT k.site_id, k.visit_a, k.visit_b, k.block, u.ord, u.view_a, u.view_b, u.iou, "
+            "u.distance_m, k.view_a0, k.view_a1, k.view_b0, k.view_b1 FROM (SELECT DISTINCT "
+            "kb.site_id, kb.visit_a, kb.visit_b, kb.block FROM views c JOIN link_blocks kb ON "
+            "kb.site_id = c.site_id AND int8range(kb.view_a0, kb.view_a1, '[]') @> c.id "
+            f"WHERE {camera_point('c')} && ST_MakeEnvelope(:gx0, :gy0, :gx1, :gy1, 4326)) s "
+            "JOIN link_blocks k ON k.site_id = s.site_id AND k.visit_a = s.visit_a "
+            "AND k.visit_b = s.visit_b AND k.block = s.block "
+            "CROSS JOIN LATERAL link_block_links(k.n, k.views_twkb, k.iou_distance) u) l "
+            "JOIN views a ON a.site_id = l.site_id AND a.id = l.view_a "
             "JOIN views b ON b.site_id = l.site_id AND b.id = l.view_b"
         ),
         filters={
@@ -246,7 +251,7 @@ def _source(collection: str, by_bbox: bool) -> Source:
     """The collection's SQL for a selection: through the camera index when a bbox selects links."""
     src = SOURCES[collection]
     if by_bbox and src.camera_from_sql is not None:
-        return replace(src, from_sql=src.camera_from_sql, estimate_scale=1.0)  # slices, not blocks
+        return replace(src, from_sql=src.camera_from_sql)
     return src
 
 
