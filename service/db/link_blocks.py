@@ -12,7 +12,7 @@ view_b) in two ``bytea`` columns:
 
 Blocks are cut by bytes (:func:`block_bounds`): a block fills a page but stays under
 ``toast_tuple_target = 8160``, so it is kept in line, uncompressed, and a stored link costs
-~20 bytes on disk with its indexes included, against ~126 for a row per link. PostgreSQL sends
+~19 bytes on disk with its indexes included, against ~126 for a row per link. PostgreSQL sends
 a column of blocks as their bytes back to back (no per-element ``send`` function, as arrays
 have), which numpy takes apart without a Python loop.
 
@@ -41,10 +41,10 @@ _FIXED_ROW_BYTES = 88 + 4 + 3 + 4
 BLOCK_BYTES = ROW_BYTES - _FIXED_ROW_BYTES  # the two columns' data: 8,061 bytes
 VALUE_BYTES = 16  # IoU and distance, two doubles
 _FIRST_POINT_BYTES = 20  # the most a block's first point (deltas from (0, 0)) can take
-# links in a full block of a visit pair (~3 bytes of view deltas a link), and what PostgreSQL's
+# links in a full block of a visit pair (~2 bytes of view deltas a link; 445 measured), and what PostgreSQL's
 # planner assumes a block unrolls to (ST_DumpPoints' declared 1,000 rows): the OGC API scales the
 # planner's estimates of the ``links`` view by their ratio
-TYPICAL_BLOCK_LINKS = BLOCK_BYTES // (VALUE_BYTES + 3)
+TYPICAL_BLOCK_LINKS = BLOCK_BYTES // (VALUE_BYTES + 2)
 PLANNER_BLOCK_LINKS = 1000
 
 

@@ -3,7 +3,7 @@
 ``compute_pair_links`` loads both visits' footprints, finds candidates (by default in memory with
 an STRtree of exact boxes, :mod:`service.geometry.linking`; ``candidates="gist"`` asks the GiST
 index with ``&&``, the index half of ``ST_Intersects``), computes the exact IoU and writes the
-pairs above the stored floor with one binary COPY, as blocks of up to 360 links
+pairs above the stored floor with one binary COPY, as blocks of bytes that fill a page
 (:mod:`service.db.link_blocks`). Links are stored once per unordered visit pair
 (``visit_a < visit_b``) and served in either direction; every statement filters on ``site_id``.
 """
