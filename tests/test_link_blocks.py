@@ -186,6 +186,43 @@ def test_migration_0014_turns_link_rows_into_the_same_blocks(db_url: str) -> Non
     assert set(got.visit_a.tolist()) == {10} and set(got.visit_b.tolist()) == {11}
 
 
+def test_migration_0019_downgrades_to_arrays_and_back_to_the_same_bytes(db_url: str) -> None:
+    rng = np.random.default_rng(13)
+    view_a, view_b, iou, dist = pair_links(rng, 700, 500, 6, 3_000, 9_000)
+    engine = create_engine(db_url)
+    blocks_sql = text(
+        "SELECT block, n, views_twkb, iou_distance FROM link_blocks WHERE site_id = 98 ORDER BY block"
+    )
+    with engine.begin() as conn:
+        conn.execute(text("DELETE FROM link_blocks"))
+        write_blocks(conn, 98, 1, 2, view_a, view_b, iou, dist)
+        before = [
+            (r.block, r.n, bytes(r.views_twkb), bytes(r.iou_distance)) for r in conn.execute(blocks_sql)
+        ]
+    engine.dispose()
+    cfg = _alembic_config(db_url)
+    command.downgrade(cfg, "0018")
+    with engine.begin() as conn:
+        kinds = conn.execute(
+            text("SELECT pg_typeof(a_off)::text, pg_typeof(iou)::text FROM link_blocks LIMIT 1")
+        ).one()
+        rows = conn.execute(
+            text("SELECT view_a, view_b, iou, distance_m FROM links WHERE site_id = 98 ORDER BY block, ord")
+        ).all()
+    engine.dispose()
+    command.upgrade(cfg, "head")
+    with engine.begin() as conn:
+        after = [(r.block, r.n, bytes(r.views_twkb), bytes(r.iou_distance)) for r in conn.execute(blocks_sql)]
+        got = read_blocks(conn, "site_id = %s", (98,))
+    engine.dispose()
+    assert tuple(kinds) == ("smallint[]", "double precision[]")
+    assert [(r.view_a, r.view_b) for r in rows] == list(zip(view_a.tolist(), view_b.tolist(), strict=True))
+    assert np.array([r.iou for r in rows]).tobytes() == iou.tobytes()
+    assert np.array([r.distance_m for r in rows]).tobytes() == dist.tobytes()
+    assert len(before) > 1 and after == before  # the same cuts, the same bytes
+    assert np.array_equal(got.view_a, view_a) and got.iou.tobytes() == iou.tobytes()
+
+
 def test_encoded_views_are_what_postgis_writes_and_reads(db_url: str) -> None:
     """A block's ``views_twkb`` is byte for byte PostGIS's ``ST_AsTWKB`` of the multipoint of its
     (view_a, view_b), and ``iou_distance`` the doubles of each link, big-endian."""
