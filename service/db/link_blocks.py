@@ -6,7 +6,7 @@ view_b) in two ``bytea`` columns:
 
 - ``views_twkb``: the links' (view_a, view_b) as a TWKB multipoint of precision 0
   (:mod:`service.db.twkb`; PostGIS's ``ST_GeomFromTWKB`` reads it): zigzag varints of the deltas
-  from the previous link, so a sorted pair's two view ids take ~3 bytes;
+  from the previous link, so a sorted pair's two view ids take ~2 bytes;
 - ``iou_distance``: each link's IoU and horizontal camera distance, exactly the computed doubles,
   big-endian and interleaved: the coordinates of a WKB LineString (or Point, for one link).
 
@@ -61,7 +61,7 @@ def block_bounds(view_a: np.ndarray, view_b: np.ndarray, block_bytes: int = BLOC
 
     Each block takes as many links as fit in ``block_bytes``: its multipoint's header (type,
     metadata and a count of up to 3 bytes), its first point at the most a point can take, and the
-    others at their delta's cost. One Python step per block (a pair of 200k links has ~550).
+    others at their delta's cost. One Python step per block (a paper-size pair's 216k links make ~490).
     """
     n = len(view_a)
     if n == 0:

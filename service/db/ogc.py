@@ -44,6 +44,12 @@ def camera_point(alias: str) -> str:
     return f"ST_SetSRID(ST_MakePoint({alias}.lon, {alias}.lat), 4326)"
 
 
+# The bbox grown by the longest link of the site(s) selected (:func:`_where` binds :gx0..:gy1): a
+# link with its camera a outside it cannot cross the bbox. The links' camera path selects its
+# blocks in it too.
+GROWN_BOX = "ST_MakeEnvelope(:gx0, :gy0, :gx1, :gy1, 4326)"
+
+
 def _iso_time(epoch_sql: str) -> str:
     return (
         f"to_char(to_timestamp({epoch_sql}) AT TIME ZONE 'UTC', "
@@ -135,7 +141,7 @@ def _links_source() -> Source:
             "u.distance_m, k.view_a0, k.view_a1, k.view_b0, k.view_b1 FROM (SELECT DISTINCT "
             "kb.site_id, kb.visit_a, kb.visit_b, kb.block FROM views c JOIN link_blocks kb ON "
             "kb.site_id = c.site_id AND int8range(kb.view_a0, kb.view_a1, '[]') @> c.id "
-            f"WHERE {camera_point('c')} && ST_MakeEnvelope(:gx0, :gy0, :gx1, :gy1, 4326)) s "
+            f"WHERE {camera_point('c')} && {GROWN_BOX}) s "
             "JOIN link_blocks k ON k.site_id = s.site_id AND k.visit_a = s.visit_a "
             "AND k.visit_b = s.visit_b AND k.block = s.block "
             "CROSS JOIN LATERAL link_block_links(k.n, k.views_twkb, k.iou_distance) u) l "
@@ -410,7 +416,7 @@ def _where(
         if src.line_from_camera:
             gx0, gy0, gx1, gy1 = _grow_box(flt.bbox, _max_link_length_m(conn, site))
             w.add(
-                f"{camera_point(src.camera_alias or 'a')} && ST_MakeEnvelope(:gx0, :gy0, :gx1, :gy1, 4326)",
+                f"{camera_point(src.camera_alias or 'a')} && {GROWN_BOX}",
                 gx0=gx0,
                 gy0=gy0,
                 gx1=gx1,

@@ -9,7 +9,7 @@ least significant group first, the high bit set on every byte but the last.
 
 Link blocks store their (view_a, view_b) pairs this way (service/db/link_blocks.py,
 docs/architecture.md "Link storage"): sorted pairs have small deltas, so a link's two view ids
-take ~3 bytes instead of 16, and PostgreSQL sends a block's column as its bytes, not element by
+take ~2 bytes instead of 16, and PostgreSQL sends a block's column as its bytes, not element by
 element. Every byte of a multipoint, its two header bytes included, is a whole varint, so a run
 of multipoints back to back is read as one stream of varints.
 """
@@ -101,18 +101,16 @@ def decode_multipoints(data: bytes | np.ndarray, counts: np.ndarray) -> tuple[np
     if values.size != int((3 + 2 * counts).sum()):
         raise ValueError("the multipoints do not hold the expected number of points")
     first = np.cumsum(3 + 2 * counts) - (3 + 2 * counts)
-    head = values[first[:, None] + np.arange(3)[None, :]].astype(np.int64)
+    head_at = first[:, None] + np.arange(3)[None, :]  # each multipoint's type, metadata and count
+    head = values[head_at].astype(np.int64)
     if not (
         np.all(head[:, 0] == MULTIPOINT) and np.all(head[:, 1] == 0) and np.array_equal(head[:, 2], counts)
     ):
         raise ValueError("not precision-0 multipoints of the expected sizes")
     keep = np.ones(values.size, dtype=bool)
-    keep[(first[:, None] + np.arange(3)[None, :]).ravel()] = False
+    keep[head_at.ravel()] = False
     deltas = unzigzag(values[keep]).reshape(-1, 2)
-    total = np.cumsum(deltas, axis=0)
-    run_start = np.cumsum(counts) - counts
-    before = np.zeros((len(counts), 2), dtype=np.int64)
-    nonempty = counts > 0
-    before[nonempty & (run_start > 0)] = total[run_start[nonempty & (run_start > 0)] - 1]
-    xy = total - np.repeat(before, counts, axis=0)
+    # running sums from (0, 0), minus the sum reached before each multipoint's first point
+    total = np.concatenate([np.zeros((1, 2), dtype=np.int64), np.cumsum(deltas, axis=0)])
+    xy = total[1:] - np.repeat(total[np.cumsum(counts) - counts], counts, axis=0)
     return xy[:, 0], xy[:, 1]
